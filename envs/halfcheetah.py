@@ -93,5 +93,6 @@ class HalfCheetah(MujocoEnv):
         }
 
 
-def make(solver_options=None) -> HalfCheetah:
-    return HalfCheetah(solver_options=solver_options)
+def make(**options) -> HalfCheetah:
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    return HalfCheetah(**options)

@@ -114,5 +114,6 @@ class Hopper(MujocoEnv):
         }
 
 
-def make(solver_options=None) -> Hopper:
-    return Hopper(solver_options=solver_options)
+def make(**options) -> Hopper:
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    return Hopper(**options)

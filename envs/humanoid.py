@@ -81,10 +81,9 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
 
 from envs.base import ObjectiveSpec
-from envs.mujoco_base import MujocoEnv, energy, physics_from_mjx
+from envs.mujoco_base import MujocoEnv, energy
 
 
 class Humanoid(MujocoEnv):
@@ -98,6 +97,8 @@ class Humanoid(MujocoEnv):
     healthy_reward = 5.0
     healthy_z_range = (1.0, 2.0)
     default_horizon = 1000
+    physics_fields = ("qpos", "qvel", "cinert", "cvel", "qfrc_actuator", "cfrc_ext", "subtree_com")
+    rne_postconstraint = True  # cfrc_ext (observation and contact_force)
     party_names = ("efficiency", "safety")
     objectives = (
         ObjectiveSpec("forward_speed", party=0, low=0.0, high=1.5),
@@ -114,14 +115,6 @@ class Humanoid(MujocoEnv):
             [p.qpos[2:], p.qvel, p.cinert.ravel(), p.cvel.ravel(), p.qfrc_actuator, p.cfrc_ext.ravel()]
         )
 
-    def reset(self, key):
-        state = super().reset(key)
-        data = mjx.rne_postconstraint(self.mjx_model, state.data)
-        return state.replace(data=data, obs=self.observe(physics_from_mjx(data)).astype(jnp.float32))
-
-    def physics_step(self, data, ctrl):
-        return mjx.rne_postconstraint(self.mjx_model, super().physics_step(data, ctrl))
-
     def terms(self, before, after, ctrl, info):
         dx = after.subtree_com[self.torso, 0] - before.subtree_com[self.torso, 0]
         z = after.qpos[2]
@@ -134,5 +127,6 @@ class Humanoid(MujocoEnv):
         }
 
 
-def make(solver_options=None) -> Humanoid:
-    return Humanoid(solver_options=solver_options)
+def make(**options) -> Humanoid:
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    return Humanoid(**options)

@@ -12,6 +12,10 @@ steps (v4), run as a ``lax.scan`` (compiles once, not ``frame_skip`` times).
 
 Solver settings: ``solver_options`` (per env, chosen for throughput on CPU) override the XML's
 ``<option>``; pass ``solver_options={}`` to an env's factory to get the XML defaults.
+
+Backends: ``backend="mjx"`` (default; XLA physics, the choice on GPU/TPU) or ``"mujoco"`` (MuJoCo
+C on ``nthread`` threads behind a ``jax.pure_callback``, ``envs.mujoco_native``; the choice on
+CPU). Only the physics differs; observations and terms are the same code.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from mujoco import mjx
 
 from envs.base import Env, State
 
+BACKENDS = ("mjx", "mujoco")
 SOLVER_FIELDS = ("iterations", "ls_iterations", "timestep", "solver", "cone", "integrator", "tolerance", "ls_tolerance")
 
 
@@ -99,6 +104,14 @@ class MujocoEnv(Env):
         default_solver_options: throughput-tuned ``mjOption`` overrides.
         reset_noise: ``(qpos_scale, qvel_scale)`` of the v4 uniform reset noise.
         alpha: energy scale α of ``−α‖a‖²``.
+        physics_fields: the ``Physics`` fields ``observe``/``terms``/``initial_info`` read
+            (the ``mujoco`` backend copies only these out of MuJoCo C).
+        rne_postconstraint: fill ``cfrc_ext`` etc. after each step (lazy in MuJoCo C).
+
+    Args:
+        solver_options: ``mjOption`` overrides (default: the env's throughput settings).
+        backend: ``"mjx"`` or ``"mujoco"``.
+        nthread: MuJoCo C threads for ``backend="mujoco"`` (default: all cores).
     """
 
     xml: str = ""
@@ -108,12 +121,27 @@ class MujocoEnv(Env):
     alpha: float = 1.0
     default_horizon = 1000
     aggregation = "mean"
+    physics_fields = ("qpos", "qvel")
+    rne_postconstraint = False
 
-    def __init__(self, solver_options: Optional[Dict[str, Any]] = None):
+    def __init__(self, solver_options: Optional[Dict[str, Any]] = None, backend: str = "mjx",
+                 nthread: Optional[int] = None):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: got {backend!r}; allowed: {', '.join(BACKENDS)}")
+        if nthread is not None and (isinstance(nthread, bool) or not isinstance(nthread, int) or nthread < 1):
+            raise ValueError(f"nthread: got {nthread!r}; allowed: None (all cores) or an integer >= 1")
         opts = dict(self.default_solver_options if solver_options is None else solver_options)
         self.solver_options = opts
+        self.backend = backend
         self.mj_model = load_model(self.xml, opts)
         self.mjx_model = mjx.put_model(self.mj_model)
+        self.native = None
+        self.shardable = backend == "mjx"  # the C backend threads inside one callback instead
+        if backend == "mujoco":
+            from envs.mujoco_native import NativeStepper
+
+            self.native = NativeStepper(self.mj_model, self.frame_skip, self.physics_fields,
+                                        self.rne_postconstraint, nthread)
         self.action_size = int(self.mj_model.nu)
         rng = self.mj_model.actuator_ctrlrange.astype(np.float32)
         self.ctrl_low, self.ctrl_high = rng[:, 0], rng[:, 1]
@@ -150,28 +178,42 @@ class MujocoEnv(Env):
         a = jnp.clip(action, -1.0, 1.0)
         return jnp.clip(self.ctrl_low + 0.5 * (a + 1.0) * (self.ctrl_high - self.ctrl_low), self.ctrl_low, self.ctrl_high)
 
+    def physics(self, data) -> Physics:
+        """The ``Physics`` view of ``State.data`` on either backend."""
+        return data.physics if self.native is not None else physics_from_mjx(data)
+
     def reset(self, key) -> State:
         qpos, qvel = self.sample_initial(key)
-        data = mjx.make_data(self.mjx_model).replace(qpos=qpos, qvel=qvel)
-        data = mjx.forward(self.mjx_model, data)
-        p = physics_from_mjx(data)
+        if self.native is not None:
+            data = self.native.reset(qpos, qvel)
+        else:
+            data = mjx.make_data(self.mjx_model).replace(qpos=qpos, qvel=qvel)
+            data = mjx.forward(self.mjx_model, data)
+            if self.rne_postconstraint:
+                data = mjx.rne_postconstraint(self.mjx_model, data)
+        p = self.physics(data)
         zeros = jnp.zeros((self.num_objectives,), jnp.float32)
         metrics = {o.name: jnp.float32(0.0) for o in self.objectives}
         return State(data, self.observe(p).astype(jnp.float32), zeros, jnp.float32(0.0), metrics, self.initial_info(p))
 
     def physics_step(self, data, ctrl):
+        """``frame_skip`` physics steps under ``ctrl`` on the env's backend."""
+        if self.native is not None:
+            return self.native.step(data, ctrl)
         data = data.replace(ctrl=ctrl)
 
         def body(d, _):
             return mjx.step(self.mjx_model, d), None
 
         data, _ = jax.lax.scan(body, data, None, length=self.frame_skip)
+        if self.rne_postconstraint:
+            data = mjx.rne_postconstraint(self.mjx_model, data)
         return data
 
     def step(self, state: State, action) -> State:
         ctrl = self.ctrl_from_action(action)
         data = self.physics_step(state.data, ctrl)
-        before, after = physics_from_mjx(state.data), physics_from_mjx(data)
+        before, after = self.physics(state.data), self.physics(data)
         t = self.terms(before, after, ctrl, state.info)
         reward = jnp.stack([jnp.asarray(t[o.name], jnp.float32) for o in self.objectives])
         metrics = {o.name: reward[i] for i, o in enumerate(self.objectives)}

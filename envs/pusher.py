@@ -94,6 +94,7 @@ class Pusher(MujocoEnv):
     frame_skip = 5
     # Throughput settings (CPU): see the module docstring and the fidelity test.
     default_solver_options = {"iterations": 2, "ls_iterations": 4}
+    physics_fields = ("qpos", "qvel", "xpos")
     reset_noise = (0.0, 5e-3)
     alpha = 0.1
     default_horizon = 1000
@@ -144,5 +145,6 @@ class Pusher(MujocoEnv):
         }
 
 
-def make(solver_options=None) -> Pusher:
-    return Pusher(solver_options=solver_options)
+def make(**options) -> Pusher:
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    return Pusher(**options)

@@ -96,5 +96,6 @@ class Swimmer(MujocoEnv):
         }
 
 
-def make(solver_options=None) -> Swimmer:
-    return Swimmer(solver_options=solver_options)
+def make(**options) -> Swimmer:
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    return Swimmer(**options)

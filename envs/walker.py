@@ -123,5 +123,6 @@ class Walker(MujocoEnv):
         }
 
 
-def make(solver_options=None) -> Walker:
-    return Walker(solver_options=solver_options)
+def make(**options) -> Walker:
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    return Walker(**options)

@@ -45,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--env-option", action="append", default=[], type=_parse_option, metavar="KEY=VALUE",
         help="env option, repeatable (VALUE parsed as JSON when it can be), e.g. depth=5 gamma=0.99",
     )
+    run.add_argument(
+        "--backend", choices=("mjx", "mujoco"),
+        help="physics of the MP-MuJoCo envs: mjx (XLA; GPU/TPU) or mujoco (MuJoCo C threads; CPU)",
+    )
     run.add_argument("--algorithm", choices=sorted(RANKINGS), help="ranking: mppn (paper) or mpnds (ablation)")
     run.add_argument("--population-size", type=int, help="N, population size (>= 4)")
     run.add_argument("--generations", type=int, help="G, number of generations (>= 1)")
@@ -79,6 +83,8 @@ def config_from_args(args):
     fields.update({k: v for k, v in flags.items() if v is not None})
     if args.env_option:
         fields["env_options"] = {**fields.get("env_options", {}), **dict(args.env_option)}
+    if args.backend is not None:
+        fields["env_options"] = {**fields.get("env_options", {}), "backend": args.backend}
     if args.no_progress:
         fields["progress"] = False
     return Config.from_dict(fields)

@@ -61,7 +61,8 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         keys = jax.random.split(key, episodes_per_member)  # shared by every member
         flat_theta = jnp.repeat(params, episodes_per_member, axis=0)  # (P*E, D)
         flat_keys = jnp.tile(keys, (p, 1)) if keys.ndim == 2 else jnp.tile(keys, p)
-        sharding = population_sharding(p * episodes_per_member) if shard else None
+        # Envs whose physics runs on the host (MuJoCo C threads) keep one XLA device.
+        sharding = population_sharding(p * episodes_per_member) if shard and getattr(env, "shardable", True) else None
         if sharding is not None:
             # Split the members over all local devices (on CPU: one per core with
             # --xla_force_host_platform_device_count); each member's rollout is independent.

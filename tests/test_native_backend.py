@@ -1,0 +1,127 @@
+"""``backend="mujoco"``: the callback is functional, deterministic and complete.
+
+Oracles: a persistent ``MjData`` stepped continuously in MuJoCo C (what the callback must
+reproduce from the state it is handed), and the same computation batched differently.
+Agreement with MJX and with the per-env C oracle is in ``tests/test_mujoco_envs.py``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from mppn_jax import Config, evolve
+from envs.mujoco_native import _slice
+from mppn_jax.config import ConfigError
+
+ENV = "mp_halfcheetah"  # contacts + iterations = 2: the solver's warm start matters
+
+
+@pytest.fixture(scope="module")
+def env():
+    return envs.make(ENV, backend="mujoco", nthread=2)
+
+
+def _starts(env, n):
+    q, v = jax.vmap(env.sample_initial)(jax.random.split(jax.random.PRNGKey(0), n))
+    return np.asarray(q), np.asarray(v)
+
+
+def _ctrl(env, n, t, seed=1):
+    a = np.random.default_rng(seed).uniform(-1, 1, (t, n, env.action_size)).astype(np.float32)
+    return np.asarray(env.ctrl_from_action(a))
+
+
+def test_host_steps_match_a_persistent_mjdata(env):
+    """Ten control steps through the JAX-held state equal continuous C stepping, bit for bit
+    (so the whole state, warm start included, travels in the arrays)."""
+    q, v = _starts(env, 3)
+    ctrl = _ctrl(env, 3, 10)
+    raw, _ = env.native.reset_host(q, v)
+    for t in range(10):
+        raw, (qpos, qvel) = env.native.step_host(raw, ctrl[t])
+    m = env.mj_model
+    for j in range(3):
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = q[j], v[j]
+        mujoco.mj_forward(m, d)
+        for t in range(10):
+            d.ctrl[:] = ctrl[t, j]
+            mujoco.mj_step(m, d, env.frame_skip)
+        state = raw[j].view(np.float64)
+        np.testing.assert_array_equal(state[1 : 1 + m.nq], d.qpos)
+        np.testing.assert_array_equal(state[1 + m.nq : 1 + m.nq + m.nv], d.qvel)
+        np.testing.assert_array_equal(qpos[j], d.qpos.astype(np.float32))
+
+
+def test_without_the_warm_start_results_differ(env):
+    """The warm start is part of the state: dropping it changes the next step (so the test
+    above could fail if the callback lost it)."""
+    q, v = _starts(env, 8)
+    ctrl = _ctrl(env, 8, 11)
+    raw, _ = env.native.reset_host(q, v)
+    for t in range(10):  # until feet touch the floor (without contacts the solve is exact)
+        raw, _ = env.native.step_host(raw, ctrl[t])
+    cold = raw.copy().view(np.float64)
+    warm_slice = _slice(env.mj_model, mujoco.mjtState.mjSTATE_WARMSTART)
+    assert np.any(cold[:, warm_slice] != 0)
+    cold[:, warm_slice] = 0.0
+    a, _ = env.native.step_host(raw, ctrl[10])
+    b, _ = env.native.step_host(cold.view(np.uint32), ctrl[10])
+    assert not np.array_equal(a, b)
+
+
+def test_call_order_thread_count_and_batching_do_not_matter(env):
+    q, v = _starts(env, 6)
+    ctrl = _ctrl(env, 6, 1)[0]
+    raw, _ = env.native.reset_host(q, v)
+    first, _ = env.native.step_host(raw, ctrl)
+    env.native.step_host(raw[::-1].copy(), ctrl[::-1].copy())  # other work in between
+    again, _ = env.native.step_host(raw, ctrl)
+    np.testing.assert_array_equal(first, again)
+    single = envs.make(ENV, backend="mujoco", nthread=1)
+    np.testing.assert_array_equal(single.native.step_host(raw, ctrl)[0], first)
+    one_by_one = np.stack([env.native.step_host(raw[j], ctrl[j])[0] for j in range(6)])
+    np.testing.assert_array_equal(one_by_one, first)
+
+
+def test_jit_vmap_eager_agree_with_host_batch(env):
+    """Up to the float32 rounding of the action-to-ctrl map (XLA may fuse it differently)."""
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    actions = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (4, env.action_size)), jnp.float32)
+    s = jax.jit(jax.vmap(env.reset))(keys)
+    s1 = jax.jit(jax.vmap(env.step))(s, actions)
+    raw, _ = env.native.step_host(np.asarray(s.data.raw), np.asarray(jax.vmap(env.ctrl_from_action)(actions)))
+    n = 1 + env.mj_model.nq + env.mj_model.nv
+    f64 = lambda r: np.asarray(r).view(np.float64)[..., :n]  # noqa: E731  time, qpos, qvel
+    np.testing.assert_allclose(f64(s1.data.raw), f64(raw), rtol=1e-5, atol=1e-6)
+    eager = env.step(jax.tree.map(lambda x: x[1], s), actions[1])
+    np.testing.assert_allclose(f64(eager.data.raw), f64(raw[1]), rtol=1e-5, atol=1e-6)
+    assert not np.array_equal(f64(s1.data.raw), f64(s.data.raw))
+
+
+TINY = dict(env=ENV, env_options={"backend": "mujoco"}, population_size=4, generations=2, horizon=10,
+            hidden_sizes=(8,), archive_size=8, progress=False)
+
+
+def test_tiny_evolve_same_seed_same_result():
+    a, b = evolve(Config(**TINY)), evolve(Config(**TINY))
+    assert a.fitness.shape == (4, 4) and np.all(np.isfinite(a.fitness))
+    np.testing.assert_array_equal(a.fitness, b.fitness)
+    np.testing.assert_array_equal(a.history["mphv"], b.history["mphv"])
+    c = evolve(Config(**{**TINY, "seed": 1}))
+    assert not np.array_equal(a.fitness, c.fitness)
+
+
+@pytest.mark.parametrize("options, needle", [
+    ({"backend": "warp"}, "backend: got 'warp'; allowed: mjx, mujoco"),
+    ({"backend": "mujoco", "nthread": 0}, "nthread: got 0"),
+])
+def test_bad_backend_options_are_rejected_before_compiling(options, needle):
+    with pytest.raises(ConfigError, match="config.env_options") as e:
+        evolve(Config(**{**TINY, "env_options": options}))
+    assert needle in str(e.value)
