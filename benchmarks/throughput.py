@@ -2,10 +2,12 @@
 
 For every env and population size, in one process:
 
-(a) ``mjx``: our jitted generation step (DE + rollout of N offspring × T steps + ranking,
-    selection, negotiation, archive, metrics); env steps/s = N·T / step time, compile time
-    reported separately; ``rollout_share`` = rollout-only time / step time (the rest is the
-    generation overhead: DE, sorting, crowding, metrics).
+(a) our jitted generation step (DE + rollout of N offspring × T steps + ranking, selection,
+    negotiation, archive, metrics) on each ``--backends`` entry: ``mjx`` (XLA physics, the
+    population split over all local devices) and ``mujoco`` (MuJoCo C on ``--threads`` threads
+    behind a callback, one XLA device); env steps/s = N·T / step time, compile time reported
+    separately; ``rollout_share`` = rollout-only time / step time (the rest is the generation
+    overhead: DE, sorting, crowding, metrics).
 (b) ``reference``: what a CPU user would otherwise write: MuJoCo C stepping the same tuned model
     for the same population with ``mujoco.rollout`` on all cores, ``frame_skip`` physics steps
     per call, and the same 2×64 tanh MLP evaluated in numpy between control steps (its input
@@ -16,7 +18,8 @@ For every env and population size, in one process:
 Prints JSON records (``env, population_size, horizon, backend, env_steps_per_s, compile_s,
 reference_env_steps_per_s, limit_env_steps_per_s, ratio_to_reference, ratio_to_limit``).
 
-    python benchmarks/throughput.py --envs mp_halfcheetah --population-sizes 64 256 --horizon 1000
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 \
+        python benchmarks/throughput.py --envs mp_halfcheetah --population-sizes 64 256 --horizon 1000
 """
 
 from __future__ import annotations
@@ -56,10 +59,11 @@ def numpy_policy(ws, bs, obs):
     return np.tanh(x)
 
 
-def measure_jax(name, p, horizon, reps):
-    env = envs.make(name)
+def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
+    options = {"backend": backend} if backend == "mjx" else {"backend": backend, "nthread": threads}
+    env = envs.make(name, **options)
     problem = env_problem(env, horizon=horizon)
-    config = Config(env=name, population_size=p, horizon=horizon, generations=1, progress=False)
+    config = Config(env=name, env_options=options, population_size=p, horizon=horizon, generations=1, progress=False)
     static, knobs, eps = resolve(config, problem)
     _, init, step_fn, _ = jitted_engine(static, problem)
     opts = compiler_options()
@@ -133,6 +137,7 @@ def main(argv=None):
     ap.add_argument("--envs", nargs="+", default=list(envs.MUJOCO_ENVS))
     ap.add_argument("--population-sizes", type=int, nargs="+", default=[64, 256])
     ap.add_argument("--horizon", type=int, default=1000)
+    ap.add_argument("--backends", nargs="+", choices=("mjx", "mujoco"), default=["mjx", "mujoco"])
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--out", help="also write the JSON here")
@@ -140,17 +145,19 @@ def main(argv=None):
     records = []
     for name in args.envs:
         for p in args.population_sizes:
-            env, problem, state, a = measure_jax(name, p, args.horizon, args.reps)
+            measured = [(b, measure_jax(name, p, args.horizon, args.reps, b, args.threads)) for b in args.backends]
+            env, problem, state, _ = measured[0][1]
             ref, limit = measure_reference(env, problem, state.population, p, args.horizon, args.threads)
-            records.append({
-                "env": name, "population_size": p, "horizon": args.horizon, "backend": "mjx",
-                "devices": jax.local_device_count(), **a,
-                "solver_options": env.solver_options,
-                "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
-                "ratio_to_reference": a["env_steps_per_s"] / ref, "ratio_to_limit": a["env_steps_per_s"] / limit,
-                "threads": args.threads,
-            })
-            print(json.dumps(records[-1]), flush=True)
+            for backend, (env, _, _, a) in measured:
+                records.append({
+                    "env": name, "population_size": p, "horizon": args.horizon, "backend": backend,
+                    "devices": jax.local_device_count() if env.shardable else 1, **a,
+                    "solver_options": env.solver_options,
+                    "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
+                    "ratio_to_reference": a["env_steps_per_s"] / ref, "ratio_to_limit": a["env_steps_per_s"] / limit,
+                    "threads": args.threads,
+                })
+                print(json.dumps(records[-1]), flush=True)
     doc = {"benchmark": "throughput", "records": records,
            "versions": versions()}
     text = json.dumps(doc, indent=2)

@@ -49,7 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend", choices=("mjx", "mujoco"),
         help="physics of the MP-MuJoCo envs: mjx (XLA; GPU/TPU) or mujoco (MuJoCo C threads; CPU)",
     )
-    run.add_argument("--algorithm", choices=sorted(RANKINGS), help="ranking: mppn (paper) or mpnds (ablation)")
+    run.add_argument("--algorithm", choices=sorted(RANKINGS), help="ranking: mppn (paper), mpnds (ablation) or a baseline (SPEC §8)")
+    run.add_argument(
+        "--epsilon-init", type=float, nargs="+", metavar="EPS",
+        help="initial negotiation vector, one value or one per party (e.g. 0.8 0.2; App. D.2)",
+    )
+    run.add_argument("--hard-constraints", action="store_true",
+                     help="mppn: safety parties as hard constraints at --constraint-thresholds (SPEC §3)")
+    run.add_argument("--constraint-thresholds", type=float, nargs="+", metavar="D",
+                     help="raw-units safety thresholds (cnsga2, --hard-constraints); default: range midpoints")
     run.add_argument("--population-size", type=int, help="N, population size (>= 4)")
     run.add_argument("--generations", type=int, help="G, number of generations (>= 1)")
     run.add_argument("--horizon", type=int, help="T, control steps per episode (default: the env's)")
@@ -83,6 +91,12 @@ def config_from_args(args):
     fields.update({k: v for k, v in flags.items() if v is not None})
     if args.env_option:
         fields["env_options"] = {**fields.get("env_options", {}), **dict(args.env_option)}
+    if args.epsilon_init is not None:
+        fields["epsilon_init"] = args.epsilon_init[0] if len(args.epsilon_init) == 1 else tuple(args.epsilon_init)
+    if args.constraint_thresholds is not None:
+        fields["constraint_thresholds"] = tuple(args.constraint_thresholds)
+    if args.hard_constraints:
+        fields["hard_constraints"] = True
     if args.backend is not None:
         fields["env_options"] = {**fields.get("env_options", {}), "backend": args.backend}
     if args.no_progress:

@@ -60,6 +60,12 @@ class Config:
         reference: per party ``"ideal"`` or a raw-units target vector of that party's objectives;
             a single ``"ideal"`` applies to all parties.
         metric_weights: MPHV/MPSP weights per party; ``None`` = 1 − epsilon_init.
+        constraint_thresholds: raw-units thresholds ``d_i`` for the safety objectives (those of
+            parties 2..K, in objective order), used by ``cnsga2`` (``f_i ≥ d_i``) and by
+            ``hard_constraints``; ``None`` = the midpoint ``(low + high) / 2`` of each one's
+            normalisation range (the per-env tables in ``envs/``).
+        hard_constraints: ``mppn`` only: the safety parties are hard constraints (SPEC §3,
+            App. E.2): their reference is fixed at the thresholds and their ε is 0.
         jain_alpha: α of the adjusted Jain index (App. D.4).
         duplicate_tol: two objective vectors closer than this (normalised, per objective) are
             duplicates (SPEC §4).
@@ -89,6 +95,8 @@ class Config:
     tau: Optional[float] = None
     reference: Union[str, Tuple[Reference, ...]] = "ideal"
     metric_weights: Optional[Tuple[float, ...]] = None
+    constraint_thresholds: Optional[Tuple[float, ...]] = None
+    hard_constraints: bool = False
     jain_alpha: float = 0.1
     duplicate_tol: float = 1e-6
     archive_size: int = 256
@@ -111,6 +119,8 @@ class Config:
             )
         if isinstance(self.metric_weights, (list, tuple)):
             object.__setattr__(self, "metric_weights", tuple(self.metric_weights))
+        if isinstance(self.constraint_thresholds, (list, tuple)):
+            object.__setattr__(self, "constraint_thresholds", tuple(self.constraint_thresholds))
         self.validate_fields()
 
     # ---- validation that needs no problem --------------------------------------------------
@@ -173,6 +183,14 @@ class Config:
                     _fail("reference", self.reference, "entries 'ideal' or a tuple of finite numbers")
         if self.metric_weights is not None and not all(is_num(w) and w >= 0 for w in self.metric_weights):
             _fail("metric_weights", self.metric_weights, "None or one number >= 0 per party")
+        if self.constraint_thresholds is not None and (
+            not isinstance(self.constraint_thresholds, tuple) or not all(is_num(x) for x in self.constraint_thresholds)
+        ):
+            _fail("constraint_thresholds", self.constraint_thresholds, "None or one finite number per safety objective")
+        if not isinstance(self.hard_constraints, bool):
+            _fail("hard_constraints", self.hard_constraints, "true | false")
+        if self.hard_constraints and self.algorithm != "mppn":
+            _fail("hard_constraints", self.hard_constraints, f"false with algorithm {self.algorithm!r} (true needs 'mppn')")
         if not is_num(self.jain_alpha) or self.jain_alpha <= 0:
             _fail("jain_alpha", self.jain_alpha, "a number > 0")
         if not is_num(self.duplicate_tol) or self.duplicate_tol < 0:
@@ -244,6 +262,7 @@ class Knobs:
     ref_values: jax.Array  # (M,) normalised
     weights: jax.Array  # (K,)
     jain_alpha: jax.Array
+    thresholds: jax.Array  # (M,) normalised safety thresholds; -inf on efficiency objectives
     low: jax.Array  # (M,)
     high: jax.Array  # (M,)
     clip_low: jax.Array  # (D,) or (1,)
@@ -292,6 +311,21 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         if config.metric_weights is not None
         else (1.0 - eps_init).astype(np.float32)
     )
+    safety = [i for party in problem.partition[1:] for i in party]
+    thresholds = np.full((m,), -np.inf, np.float32)
+    if config.constraint_thresholds is None:
+        thresholds[safety] = 0.5
+    else:
+        if len(config.constraint_thresholds) != len(safety):
+            _fail("constraint_thresholds", config.constraint_thresholds,
+                  f"None or exactly {len(safety)} numbers (objectives {safety})")
+        d = np.asarray(config.constraint_thresholds, np.float32)
+        thresholds[safety] = (d - low[safety]) / (high[safety] - low[safety])
+    if config.hard_constraints:
+        # Weights stay 1 − the configured ε_init (the evaluation does not change with the mode).
+        fixed[safety], values[safety] = True, thresholds[safety]
+        for p in range(1, k):
+            eps_init[p] = eps_min[p] = eps_max[p] = 0.0
     if weights.shape != (k,):
         _fail("metric_weights", config.metric_weights, f"None or exactly {k} numbers")
     tau = config.population_size / 2 if config.tau is None else config.tau
@@ -323,6 +357,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         ref_values=f32(values),
         weights=f32(weights),
         jain_alpha=f32(config.jain_alpha),
+        thresholds=f32(thresholds),
         low=f32(low),
         high=f32(high),
         clip_low=f32(lo),

@@ -91,8 +91,14 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         """Negotiated front: MP-non-dominated members of the joint set (or of all, if empty)."""
         if uses_eps:
             ref = negotiation.reference_point(g, valid, knobs.ref_fixed, knobs.ref_values)
-            joint = jnp.all(negotiation.acceptance(g, valid, ref, epsilon, member), axis=1)
-            base = jnp.where(jnp.any(joint), joint, valid)
+            accept = negotiation.acceptance(g, valid, ref, epsilon, member)  # (n, K)
+            joint = jnp.all(accept, axis=1)
+            # Hard-constraint parties (ε_max = 0, SPEC §3 / App. E.2) never yield: when the
+            # joint set is empty the fallback is still limited to members they accept.
+            hard = knobs.epsilon_max <= 0  # (K,)
+            feasible = valid & jnp.all(accept | ~hard[None, :], axis=1)
+            fallback = jnp.where(jnp.any(feasible), feasible, valid)
+            base = jnp.where(jnp.any(joint), joint, fallback)
         else:
             base = valid
         nd = dominance.mp_nondominated(g, partition, base)
@@ -146,7 +152,9 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         party_front = jnp.stack(
             [dominance.front_indices(dominance.party_columns(g_c, p), valid_c) for p in partition], axis=1
         )  # (2N, K)
-        inputs = RankInputs(g=g_c, valid=valid_c, party_front=party_front, accept=accept)
+        violation = jnp.sum(jnp.where(valid_c[:, None], jnp.maximum(knobs.thresholds - g_c, 0.0), 0.0), axis=1)
+        inputs = RankInputs(g=g_c, valid=valid_c, party_front=party_front, accept=accept,
+                            violation=violation, partition=partition)
         dup = dominance.duplicates(g_c, valid_c, static.duplicate_tol)
         sel = environmental_selection(inputs, rank_fn(inputs), dup)
         survivors = sel.order[:n]

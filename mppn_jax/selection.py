@@ -10,10 +10,12 @@ among the unique valid members. New rankings (the baselines of SPEC §8) registe
 
 from __future__ import annotations
 
-from typing import Callable, Dict, NamedTuple
+from typing import Callable, Dict, NamedTuple, Tuple
 
 import jax
 import jax.numpy as jnp
+
+from mppn_jax import dominance
 
 
 class RankInputs(NamedTuple):
@@ -24,12 +26,17 @@ class RankInputs(NamedTuple):
         valid: ``(n,)`` bool, finite objectives.
         party_front: ``(n, K)`` Pareto front index of each member in each party's objectives.
         accept: ``(n, K)`` ε-acceptance by each party (SPEC §2).
+        violation: ``(n,)`` total constraint violation ``Σ_i max(0, d_i − g_i)`` over the
+            safety objectives (normalised thresholds ``d``; 0 = feasible).
+        partition: the objectives of each party (static); party 0 is efficiency.
     """
 
     g: jax.Array
     valid: jax.Array
     party_front: jax.Array
     accept: jax.Array
+    violation: jax.Array = None
+    partition: Tuple[Tuple[int, ...], ...] = ()
 
 
 RankFn = Callable[[RankInputs], jax.Array]
@@ -49,7 +56,63 @@ def rank_mpnds(inputs: RankInputs) -> jax.Array:
     return jnp.sum(inputs.party_front, axis=1).astype(jnp.int32)
 
 
-RANKINGS: Dict[str, RankFn] = {"mppn": rank_mppn, "mpnds": rank_mpnds}
+def rank_nsga2(inputs: RankInputs) -> jax.Array:
+    """NSGA-II, all M objectives in one space (safety as extra objectives, the "MORL" baseline)."""
+    return dominance.front_indices(inputs.g, inputs.valid).astype(jnp.int32)
+
+
+def rank_cnsga2(inputs: RankInputs) -> jax.Array:
+    """Constrained NSGA-II ("CMORL"): Pareto fronts over party 0's (efficiency) objectives among
+    the feasible members, then every infeasible member after them, by total violation (Deb's
+    constraint-domination: feasible first, then least violation; equal violations tie)."""
+    n = inputs.g.shape[0]
+    viol = inputs.violation
+    feasible = inputs.valid & (viol <= 0)
+    front = dominance.front_indices(dominance.party_columns(inputs.g, inputs.partition[0]), feasible)
+    infeasible = inputs.valid & ~feasible
+    lower = jnp.sum(infeasible[None, :] & (viol[None, :] < viol[:, None]), axis=1)  # (n,)
+    return jnp.where(feasible, front, n + lower).astype(jnp.int32)
+
+
+def rank_optmpnds(inputs: RankInputs) -> jax.Array:
+    """OptMPNDS (Liu et al. 2020), SPEC §8: for front number FNo = 0, 1, …, the next
+    multi-party front is the unassigned members at level FNo in every party; when there are
+    none, the unassigned members whose maximum per-party level is FNo. Members left after the
+    last FNo (possible when a member's levels differ and an all-equal set took its FNo) rank
+    after every front, by ``(max level, level sum)``."""
+    levels = inputs.party_front  # (n, K)
+    n = levels.shape[0]
+    top = jnp.max(levels, axis=1)
+    total = jnp.sum(levels, axis=1)
+    unassigned_key = jnp.int32(n + 1)
+
+    def body(fno, carry):
+        rank, r = carry
+        free = inputs.valid & (rank == unassigned_key)
+        equal = free & jnp.all(levels == fno, axis=1)
+        chosen = jnp.where(jnp.any(equal), equal, free & (top == fno))
+        return jnp.where(chosen, r, rank), r + jnp.any(chosen).astype(jnp.int32)
+
+    rank, r = jax.lax.fori_loop(0, n, body, (jnp.full((n,), unassigned_key, jnp.int32), jnp.int32(0)))
+    k = levels.shape[1]
+    leftover = r + top * (k * n + 1) + total  # after every front, lexicographic (top, total)
+    return jnp.where(rank == unassigned_key, leftover, rank).astype(jnp.int32)
+
+
+def rank_optmpnds2(inputs: RankInputs) -> jax.Array:
+    """OptMPNDS2 (She et al. 2021): non-dominated sorting of the per-party level vectors
+    (minimised)."""
+    return dominance.front_indices(-inputs.party_front.astype(inputs.g.dtype), inputs.valid).astype(jnp.int32)
+
+
+RANKINGS: Dict[str, RankFn] = {
+    "mppn": rank_mppn,
+    "mpnds": rank_mpnds,
+    "nsga2": rank_nsga2,
+    "cnsga2": rank_cnsga2,
+    "optmpnds": rank_optmpnds,
+    "optmpnds2": rank_optmpnds2,
+}
 # Rankings that negotiate: their ε is updated (SPEC §3) and their front is the joint set's.
 USES_EPSILON = frozenset({"mppn"})
 

@@ -1,0 +1,291 @@
+"""The paper's experiments as one resumable grid: algorithms × envs × seeds × budget preset.
+
+``run`` evaluates every cell with the same DE, the same evaluation and the same budget (only
+the ranking differs, SPEC §8) and writes ``OUT/cells/<env>__<algorithm>__s<seed>.json``
+atomically; finished cells are skipped, so an interrupted grid resumes where it stopped.
+``report`` reads those files and writes, into ``OUT/report/``: ``cells.csv`` (one row per cell),
+``report.md`` (Table-1-style MPHV / MPSP mean ± std, Table-2-style FTN fractions of the
+true-front MPHV, Table-4-style adjusted Jain index, Table-6-style FLOPs per run, Table-7-style
+Wilcoxon signed-rank tests of ``mppn`` against every other algorithm, paired by seed) and PNG
+figures (MPHV / MPSP over generations with ±std bands, per-party fronts of the final population
+with the negotiated front highlighted, the ε trajectory).
+
+    python benchmarks/experiments.py run --preset smoke --out results/smoke
+    python benchmarks/experiments.py run --preset short --envs mp_halfcheetah mp_swimmer \\
+        --algorithms mppn mpnds --seeds 0 1 2 --backend mujoco --out results/short
+    python benchmarks/experiments.py report --out results/short
+
+Envs: any registered name; ``mp_ftn5`` / ``mp_ftn6`` / ``mp_ftn7`` are MP-FTN at that depth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from mppn_jax import Config, evolve  # noqa: E402
+from mppn_jax.checkpoint import atomic_write_json  # noqa: E402
+from mppn_jax.evolve import versions  # noqa: E402
+
+# Budget presets: population N, generations G, horizon T (None = the env's own, e.g. FTN depth).
+PRESETS = {
+    "smoke": {"population_size": 8, "generations": 3, "horizon": 20},
+    "short": {"population_size": 32, "generations": 30, "horizon": 200},
+    # The paper does not state its budget; this is our largest preset (FTN table: N=64, G=300).
+    "paper": {"population_size": 64, "generations": 300, "horizon": 1000},
+}
+DEFAULT_ENVS = ("mp_cargorobot", "mp_ftn5", "mp_ftn6", "mp_ftn7", "mp_halfcheetah", "mp_swimmer")
+
+
+def env_config(name: str, backend: str):
+    """``(env, env_options)`` for a grid env name."""
+    if name.startswith("mp_ftn") and name[6:].isdigit():
+        return "mp_ftn", {"depth": int(name[6:])}
+    import envs
+
+    if name in envs.MUJOCO_ENVS:
+        return name, {"backend": backend}
+    return name, {}
+
+
+def cell_config(env_name, algorithm, seed, preset, backend, epsilon_init) -> Config:
+    env, options = env_config(env_name, backend)
+    budget = dict(PRESETS[preset])
+    if env in ("mp_ftn", "mp_cargorobot"):
+        budget["horizon"] = None  # their episodes have a natural length
+    return Config(env=env, env_options=options, algorithm=algorithm, seed=seed, progress=False,
+                  epsilon_init=tuple(epsilon_init) if epsilon_init else 0.5, **budget)
+
+
+def run_cell(config: Config, env_name: str) -> dict:
+    t0 = time.perf_counter()
+    r = evolve(config)
+    f, h = r.final, r.history
+    true = f.get("true_front")
+    return {
+        "env": env_name, "algorithm": config.algorithm, "seed": config.seed,
+        "config": config.to_dict(),
+        "objective_names": list(r.problem.objective_names),
+        "party_names": list(r.problem.party_names),
+        "partition": [list(p) for p in r.problem.partition],
+        "mphv": float(f["mphv"]), "mpsp": float(f["mpsp"]), "hv": np.asarray(f["hv"]).tolist(),
+        "jain": float(f["jain"]), "front_size": int(f["front_size"]),
+        "epsilon": np.asarray(f["epsilon"]).tolist(),
+        "true_front_mphv": None if true is None else true["mphv"],
+        "front_fraction": f.get("mphv_fraction_of_true"),
+        "archive_fraction": f.get("archive_mphv_fraction_of_true"),
+        "flops_per_run": r.flops["run"],
+        "compile_s": r.timing["compile_s"], "run_s": r.timing["run_s"], "wall_s": time.perf_counter() - t0,
+        "history": {k: np.asarray(h[k]).tolist() for k in ("mphv", "mpsp", "epsilon", "jain") if k in h},
+        "fitness": np.asarray(r.fitness).tolist(), "valid": np.asarray(r.valid).tolist(),
+        "front_objectives": np.asarray(r.front_objectives).tolist(),
+        "versions": versions(),
+    }
+
+
+def cmd_run(args) -> None:
+    os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
+    for env_name in args.envs:
+        for alg in args.algorithms:
+            for seed in args.seeds:
+                path = os.path.join(args.out, "cells", f"{env_name}__{alg}__s{seed}.json")
+                if os.path.exists(path):
+                    print(f"skip {path} (done)", flush=True)
+                    continue
+                config = cell_config(env_name, alg, seed, args.preset, args.backend, args.epsilon_init)
+                cell = run_cell(config, env_name)
+                cell["preset"] = args.preset
+                atomic_write_json(path, cell)
+                print(json.dumps({k: cell[k] for k in ("env", "algorithm", "seed", "mphv", "mpsp", "front_size",
+                                                        "front_fraction", "wall_s")}), flush=True)
+
+
+# ---- report -------------------------------------------------------------------------------
+def load_cells(out):
+    d = os.path.join(out, "cells")
+    cells = [json.load(open(os.path.join(d, f))) for f in sorted(os.listdir(d)) if f.endswith(".json")]
+    if not cells:
+        raise SystemExit(f"report: no cells in {d}; run `experiments.py run --out {out}` first")
+    return cells
+
+
+def _ms(values, digits=3):
+    v = np.asarray([x for x in values if x is not None], float)
+    if v.size == 0:
+        return "–"
+    return f"{v.mean():.{digits}g} ± {v.std():.{digits}g}" if v.size > 1 else f"{v[0]:.{digits}g}"
+
+
+def _table(title, rows, header):
+    lines = [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(cells, path):
+    cols = ["env", "algorithm", "seed", "preset", "mphv", "mpsp", "jain", "front_size", "front_fraction",
+            "archive_fraction", "flops_per_run", "compile_s", "run_s"]
+    with open(path + ".tmp", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols + ["hv", "epsilon"])
+        for c in cells:
+            w.writerow([c.get(k) for k in cols] + [json.dumps(c["hv"]), json.dumps(c["epsilon"])])
+    os.replace(path + ".tmp", path)
+
+
+def wilcoxon_rows(cells, envs_, algs):
+    from scipy.stats import wilcoxon
+
+    rows = []
+    for env in envs_:
+        base = {c["seed"]: c for c in cells if c["env"] == env and c["algorithm"] == "mppn"}
+        for alg in algs:
+            if alg == "mppn":
+                continue
+            other = {c["seed"]: c for c in cells if c["env"] == env and c["algorithm"] == alg}
+            seeds = sorted(set(base) & set(other))
+            for metric in ("mphv", "mpsp"):
+                a = np.array([base[s][metric] for s in seeds])
+                b = np.array([other[s][metric] for s in seeds])
+                if len(seeds) < 2 or np.all(a == b):
+                    p = "–"
+                else:
+                    p = f"{wilcoxon(a, b).pvalue:.3g}"
+                wins = int(np.sum(a > b)) if metric == "mphv" else int(np.sum(a < b))
+                rows.append([env, f"mppn vs {alg}", metric, len(seeds), wins, p])
+    return rows
+
+
+def figures(cells, envs_, algs, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for env in envs_:
+        fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
+        for alg in algs:
+            sel = [c for c in cells if c["env"] == env and c["algorithm"] == alg]
+            if not sel:
+                continue
+            for ax, metric in zip(axes[:2], ("mphv", "mpsp")):
+                h = np.array([c["history"][metric] for c in sel], float)  # (seeds, G)
+                g = np.arange(1, h.shape[1] + 1)
+                ax.plot(g, h.mean(0), label=alg)
+                ax.fill_between(g, h.mean(0) - h.std(0), h.mean(0) + h.std(0), alpha=0.2)
+                ax.set_title(f"{env}: {metric.upper()}")
+                ax.set_xlabel("generation")
+            eps = np.array(sel[0]["history"].get("epsilon", []), float)
+            if alg == "mppn" and eps.size:
+                for k in range(eps.shape[1]):
+                    axes[2].plot(np.arange(1, len(eps) + 1), eps[:, k], label=f"ε {sel[0]['party_names'][k]}")
+        axes[2].set_title(f"{env}: ε (mppn, seed {min(c['seed'] for c in cells if c['env'] == env)})")
+        for ax in axes:
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(os.path.join(out, f"curves_{env}.png"))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
+        first = [c for c in cells if c["env"] == env]
+        parts = first[0]["partition"]
+        fig, axes = plt.subplots(len(algs), len(parts), figsize=(4.2 * len(parts), 3.4 * len(algs)), squeeze=False)
+        for i, alg in enumerate(algs):
+            sel = sorted((c for c in cells if c["env"] == env and c["algorithm"] == alg), key=lambda c: c["seed"])
+            if not sel:
+                continue
+            c = sel[0]
+            fit, valid = np.array(c["fitness"], float), np.array(c["valid"], bool)
+            front = np.array(c["front_objectives"], float).reshape(-1, fit.shape[1])
+            for k, p in enumerate(parts):
+                ax = axes[i, k]
+                x, y = p[0], p[1] if len(p) > 1 else p[0]
+                ax.scatter(fit[valid, x], fit[valid, y], s=10, c="0.6", label="population")
+                ax.scatter(front[:, x], front[:, y], s=22, c="C3", label="negotiated front")
+                ax.set_xlabel(c["objective_names"][x])
+                ax.set_ylabel(c["objective_names"][y])
+                ax.set_title(f"{alg} (seed {c['seed']}): {c['party_names'][k]}", fontsize=9)
+        axes[0, 0].legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(os.path.join(out, f"fronts_{env}.png"))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
+
+
+def cmd_report(args) -> None:
+    cells = load_cells(args.out)
+    out = os.path.join(args.out, "report")
+    os.makedirs(out, exist_ok=True)
+    write_csv(cells, os.path.join(out, "cells.csv"))
+    envs_ = list(dict.fromkeys(c["env"] for c in cells))
+    algs = list(dict.fromkeys(c["algorithm"] for c in cells))
+    pick = lambda env, alg, k: [c[k] for c in cells if c["env"] == env and c["algorithm"] == alg]  # noqa: E731
+    cfg = cells[0]["config"]
+    seeds = sorted({c["seed"] for c in cells})
+    md = [f"# Experiment report: `{args.out}`", "",
+          f"Preset `{cells[0].get('preset')}`: N = {cfg['population_size']}, G = {cfg['generations']}, "
+          f"T = {cfg['horizon'] or 'env default'}; seeds {seeds}; {len(cells)} cells. "
+          f"MPHV / MPSP of the negotiated front, weights 1 − ε_init (SPEC §7).", ""]
+    md.append(_table("MPHV (Table 1 style, mean ± std over seeds)",
+                     [[e] + [_ms(pick(e, a, "mphv")) for a in algs] for e in envs_], ["env"] + algs))
+    md.append(_table("MPSP (lower = more even spacing)",
+                     [[e] + [_ms(pick(e, a, "mpsp")) for a in algs] for e in envs_], ["env"] + algs))
+    ftn = [e for e in envs_ if any(c["true_front_mphv"] for c in cells if c["env"] == e)]
+    if ftn:
+        rows = []
+        for e in ftn:
+            true = next(c["true_front_mphv"] for c in cells if c["env"] == e)
+            rows.append([e, f"{true:.2f}"] + [f"{_ms(pick(e, a, 'front_fraction'))} (archive {_ms(pick(e, a, 'archive_fraction'))})"
+                                              for a in algs])
+        md.append(_table("MP-FTN: MPHV as a fraction of the true front's (Table 2 style)", rows,
+                         ["env", "true-front MPHV"] + algs))
+    md.append(_table("Adjusted Jain index over the parties' HVs (Table 4 style)",
+                     [[e] + [_ms(pick(e, a, "jain")) for a in algs] for e in envs_], ["env"] + algs))
+    md.append(_table("FLOPs per run (Table 6 style; XLA cost analysis × generations)",
+                     [[e] + [_ms(pick(e, a, "flops_per_run")) for a in algs] for e in envs_], ["env"] + algs))
+    if "mppn" in algs and len(algs) > 1:
+        md.append(_table("Wilcoxon signed-rank tests, mppn vs each method, paired by seed (Table 7 style; "
+                         "wins = seeds where mppn is better: higher MPHV, lower MPSP)",
+                         wilcoxon_rows(cells, envs_, algs), ["env", "pair", "metric", "seeds", "mppn wins", "p"]))
+    md.append(_table("Wall time per cell (s, compile + run)",
+                     [[e] + [_ms(pick(e, a, "wall_s")) for a in algs] for e in envs_], ["env"] + algs))
+    paths = figures(cells, envs_, algs, out)
+    md += ["## Figures", ""] + [f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in paths]
+    text = "\n".join(md) + "\n"
+    with open(os.path.join(out, "report.md.tmp"), "w") as fh:
+        fh.write(text)
+    os.replace(os.path.join(out, "report.md.tmp"), os.path.join(out, "report.md"))
+    print(text)
+
+
+def main(argv=None):
+    from mppn_jax.selection import RANKINGS
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run (or resume) the grid")
+    run.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
+    run.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS))
+    run.add_argument("--algorithms", nargs="+", choices=sorted(RANKINGS), default=sorted(RANKINGS))
+    run.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    run.add_argument("--backend", choices=("mjx", "mujoco"), default="mujoco", help="MP-MuJoCo physics")
+    run.add_argument("--epsilon-init", type=float, nargs="+", help="initial negotiation vector, one per party")
+    run.add_argument("--out", required=True)
+    rep = sub.add_parser("report", help="tables and figures from the finished cells")
+    rep.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    cmd_run(args) if args.command == "run" else cmd_report(args)
+
+
+if __name__ == "__main__":
+    main()
