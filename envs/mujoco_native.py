@@ -18,6 +18,7 @@ copied out of ``MjData`` after the step, as float32; an env lists them in ``phys
 
 from __future__ import annotations
 
+import itertools
 import os
 import queue
 import threading
@@ -101,16 +102,28 @@ class NativeStepper:
             return mujoco.MjData(self.model)
 
     def _map(self, work, n: int) -> None:
-        # Several chunks per thread balance members whose contacts make them slower.
+        """Run ``work(lo, hi)`` over chunks of ``range(n)`` on ``nthread`` threads, the calling
+        thread included; chunks are pulled from a shared counter, several per thread, so members
+        whose contacts make them slower do not leave a thread idle."""
         if self.nthread == 1 or n < 2:
             work(0, n)
             return
         with self._lock:
             if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.nthread, thread_name_prefix="mppn-mujoco")
-        chunks = min(n, 4 * self.nthread)
-        bounds = np.linspace(0, n, chunks + 1).astype(int)
-        for f in [self._pool.submit(work, lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]:
+                self._pool = ThreadPoolExecutor(self.nthread - 1, thread_name_prefix="mppn-mujoco")
+        bounds = np.linspace(0, n, min(n, 4 * self.nthread) + 1).astype(int)
+        chunks = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+        counter = itertools.count()  # next() is atomic under the GIL
+
+        def runner():
+            for i in iter(counter.__next__, None):
+                if i >= len(chunks):
+                    return
+                work(*chunks[i])
+
+        futures = [self._pool.submit(runner) for _ in range(self.nthread - 1)]
+        runner()
+        for f in futures:
             f.result()
 
     def _outputs(self, n: int):
@@ -155,12 +168,21 @@ class NativeStepper:
         raw, out = self._outputs(n)
         m, fs = self.model, self.frame_skip
 
+        set_state, step, get_state, spec = mujoco.mj_setState, mujoco.mj_step, mujoco.mj_getState, STATE_SPEC
+        simple = not (self.rne_postconstraint or self._copied)
+
         def work(lo, hi):
             d = self._checkout()
-            for j in range(lo, hi):
-                mujoco.mj_setState(m, d, state[j], STATE_SPEC)
-                mujoco.mj_step(m, d, fs)
-                self._finish(d, j, raw, out)
+            if simple:  # the hot path: everything the env reads is in the state vector
+                for j in range(lo, hi):
+                    set_state(m, d, state[j], spec)
+                    step(m, d, fs)
+                    get_state(m, d, raw[j], spec)
+            else:
+                for j in range(lo, hi):
+                    set_state(m, d, state[j], spec)
+                    step(m, d, fs)
+                    self._finish(d, j, raw, out)
             self._scratch.put(d)
 
         self._map(work, n)

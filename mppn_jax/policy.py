@@ -43,11 +43,16 @@ class Policy:
         init: ``key -> (D,)`` one initial θ.
         apply: ``(θ (D,), obs (obs_size,)) -> action`` (int32 scalar if discrete, else
             ``(action_size,)`` in [-1, 1]).
+        prepare: ``θ -> params`` (the layer pytree); with ``apply_prepared`` it lets a rollout
+            unflatten θ once per episode instead of once per step.
+        apply_prepared: ``(params, obs) -> action``; ``apply(θ, o) == apply_prepared(prepare(θ), o)``.
     """
 
     num_params: int
     init: Callable[[jax.Array], jax.Array]
     apply: Callable[[jax.Array, jax.Array], jax.Array]
+    prepare: Callable = None
+    apply_prepared: Callable = None
 
 
 def make_policy(
@@ -80,10 +85,14 @@ def make_policy(
     def init(key):
         return ravel_pytree(module.init(key, dummy))[0]
 
-    def apply(theta, obs):
-        out = module.apply(unravel(theta), obs)
+    def apply_prepared(params, obs):
+        out = module.apply(params, obs)
         if discrete:
             return jnp.argmax(out).astype(jnp.int32)
         return jnp.tanh(out)
 
-    return Policy(num_params=int(flat_template.shape[0]), init=init, apply=apply)
+    def apply(theta, obs):
+        return apply_prepared(unravel(theta), obs)
+
+    return Policy(num_params=int(flat_template.shape[0]), init=init, apply=apply, prepare=unravel,
+                  apply_prepared=apply_prepared)

@@ -40,13 +40,18 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
     num_obj = env.num_objectives
     mean = env.aggregation == "mean"
 
+    prepare = policy.prepare or (lambda theta: theta)
+    act = policy.apply_prepared or policy.apply
+
     def episode(theta, key):
         state = env.reset(key)
+        # Unflatten θ once per episode: inside the step the slicing costs as much as the MLP.
+        params = prepare(theta)
 
         def body(carry, _):
             state, total, count = carry
             alive = 1.0 - state.done
-            action = policy.apply(theta, state.obs)
+            action = act(params, state.obs)
             state = env.step(state, action)
             total = total + alive * state.reward
             count = count + alive
