@@ -37,7 +37,7 @@ import numpy as np
 
 import envs
 from mppn_jax.config import Config, resolve
-from mppn_jax.evolve import compiler_options, jitted_engine, replicated_sharding, versions
+from mppn_jax.evolve import compiler_options, jitted_engine, replicated_sharding, uses_devices, versions
 from mppn_jax.rollout import env_problem
 
 
@@ -69,7 +69,7 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
     opts = compiler_options()
     args = (jax.random.PRNGKey(0), knobs, eps)
     state = init.lower(*args).compile(compiler_options=opts)(*args)
-    if jax.local_device_count() > 1:
+    if uses_devices(problem) > 1:
         state = jax.device_put(state, replicated_sharding())
     jax.block_until_ready(state)
     t0 = time.perf_counter()
@@ -132,6 +132,20 @@ def measure_reference(env, problem, params, p, horizon, nthread):
     return p * horizon / ref_s, p * horizon / limit_s
 
 
+def markdown_table(paths) -> str:
+    """A README table from benchmark JSON files (``--table FILE ...``)."""
+    rows = ["| env | N | backend | devices | env steps/s | compile s | rollout share | MuJoCo C + numpy MLP "
+            "| physics-only limit | / reference | / limit |", "|" + "---|" * 11]
+    for path in paths:
+        for r in json.load(open(path))["records"]:
+            rows.append(
+                f"| {r['env']} | {r['population_size']} | {r['backend']} | {r['devices']} | {r['env_steps_per_s']:,.0f} "
+                f"| {r['compile_s']:.1f} | {100 * r['rollout_share']:.1f} % | {r['reference_env_steps_per_s']:,.0f} "
+                f"| {r['limit_env_steps_per_s']:,.0f} | {r['ratio_to_reference']:.2f} | {r['ratio_to_limit']:.2f} |"
+            )
+    return "\n".join(rows)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--envs", nargs="+", default=list(envs.MUJOCO_ENVS))
@@ -141,7 +155,11 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--out", help="also write the JSON here")
+    ap.add_argument("--table", nargs="+", metavar="JSON", help="only print a markdown table of these result files")
     args = ap.parse_args(argv)
+    if args.table:
+        print(markdown_table(args.table))
+        return
     records = []
     for name in args.envs:
         for p in args.population_sizes:

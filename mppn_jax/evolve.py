@@ -80,6 +80,14 @@ def _cached_problem(config: Config) -> Problem:
     return _PROBLEMS[key]
 
 
+def uses_devices(problem: Problem) -> int:
+    """Local devices a problem's generation step spans: all of them, except for problems whose
+    evaluation runs on the host (the ``mujoco`` backend's callback), which keep one device (a
+    replicated state would make the other devices wait at a collective for the whole rollout,
+    and XLA aborts waits longer than 40 s)."""
+    return jax.local_device_count() if problem.info.get("shardable", True) else 1
+
+
 def jitted_engine(static, problem: Problem):
     """``(engine, init, step, front)`` jitted once per (problem, static); with several local
     devices the state outputs are replicated (the rollout inside is sharded)."""
@@ -88,7 +96,7 @@ def jitted_engine(static, problem: Problem):
         engine = make_engine(static, problem)
         # With several local devices the rollout is sharded inside the step; the state itself
         # stays replicated so every generation sees the same input shardings (one compile).
-        out = replicated_sharding() if jax.local_device_count() > 1 else None
+        out = replicated_sharding() if uses_devices(problem) > 1 else None
         _ENGINES[key] = (
             engine,
             jax.jit(engine.init, out_shardings=out),
@@ -283,7 +291,7 @@ def evolve(
         history = {k: list(v) for k, v in saved_hist.items()}
     else:
         state = _compiled(init_fn, "init", static, problem, key_init, knobs, eps_init)(key_init, knobs, eps_init)
-    if jax.local_device_count() > 1:
+    if uses_devices(problem) > 1:
         state = jax.device_put(state, replicated_sharding())
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0

@@ -126,6 +126,7 @@ def env_problem(
         party_names=tuple(env.party_names),
         report_raw_units=env.report_raw_units,
         true_front=None if front is None else jax.device_get(front),
-        info={"horizon": horizon, "episodes_per_member": episodes_per_member},
+        info={"horizon": horizon, "episodes_per_member": episodes_per_member,
+              "shardable": bool(getattr(env, "shardable", True))},
         uncounted_flops=uncounted_flops,
     )

@@ -52,3 +52,22 @@ def test_mjx_rollout_agrees_on_one_and_two_devices():
     one, two = _run(1, EVALUATE), _run(2, EVALUATE)
     assert one["devices"] == 1 and two["devices"] == 2
     np.testing.assert_allclose(np.array(one["fitness"]), np.array(two["fitness"]), rtol=1e-4, atol=1e-4)
+
+
+NATIVE = r"""
+import json, jax
+from mppn_jax import Config, evolve
+r = evolve(Config(env="mp_halfcheetah", env_options={"backend": "mujoco"}, population_size=4, generations=2,
+                  horizon=10, hidden_sizes=(8,), archive_size=8, progress=False))
+print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.tolist(),
+                  "population": r.population.tolist(), "shardable": r.problem.info["shardable"]}))
+"""
+
+
+def test_mujoco_backend_keeps_one_device_and_identical_results():
+    """The host-stepped backend runs on one XLA device even when there are several (its
+    threads parallelise inside the callback); results do not depend on the device count."""
+    one, two = _run(1, NATIVE), _run(2, NATIVE)
+    assert two["devices"] == 2 and two["shardable"] is False
+    for k in ("fitness", "population"):
+        np.testing.assert_array_equal(np.array(one[k]), np.array(two[k]), err_msg=k)

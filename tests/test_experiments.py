@@ -1,0 +1,65 @@
+"""``benchmarks/experiments.py``: the grid resumes (finished cells are skipped) and the report's
+tables aggregate the cell files (checked against numpy / scipy on the files' own numbers)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+
+import numpy as np
+import pytest
+from scipy.stats import wilcoxon
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def experiments():
+    spec = importlib.util.spec_from_file_location("experiments", os.path.join(ROOT, "benchmarks", "experiments.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def grid(experiments, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("grid"))
+    argv = ["run", "--preset", "smoke", "--envs", "mp_cargorobot", "--algorithms", "mppn", "mpnds",
+            "--seeds", "0", "1", "2", "--out", out]
+    experiments.main(argv)
+    return out, argv
+
+
+def test_every_cell_is_written_once_and_skipped_on_resume(experiments, grid, capsys):
+    out, argv = grid
+    cells = sorted(os.listdir(os.path.join(out, "cells")))
+    assert cells == sorted(f"mp_cargorobot__{a}__s{s}.json" for a in ("mppn", "mpnds") for s in (0, 1, 2))
+    before = {c: os.path.getmtime(os.path.join(out, "cells", c)) for c in cells}
+    capsys.readouterr()
+    experiments.main(argv)
+    assert capsys.readouterr().out.count("skip ") == 6
+    assert before == {c: os.path.getmtime(os.path.join(out, "cells", c)) for c in cells}
+    cell = json.load(open(os.path.join(out, "cells", cells[0])))
+    assert cell["config"]["population_size"] == experiments.PRESETS["smoke"]["population_size"]
+    assert len(cell["history"]["mphv"]) == experiments.PRESETS["smoke"]["generations"]
+
+
+def test_report_tables_aggregate_the_cells(experiments, grid):
+    out, _ = grid
+    experiments.main(["report", "--out", out])
+    cells = [json.load(open(os.path.join(out, "cells", c))) for c in sorted(os.listdir(os.path.join(out, "cells")))]
+    by = {(c["algorithm"], c["seed"]): c for c in cells}
+    md = open(os.path.join(out, "report", "report.md")).read()
+    for alg in ("mppn", "mpnds"):
+        v = np.array([by[(alg, s)]["mphv"] for s in (0, 1, 2)])
+        assert f"{v.mean():.3g} ± {v.std():.3g}" in md
+    a = np.array([by[("mppn", s)]["mphv"] for s in (0, 1, 2)])
+    b = np.array([by[("mpnds", s)]["mphv"] for s in (0, 1, 2)])
+    if not np.all(a == b):
+        assert f"| {wilcoxon(a, b).pvalue:.3g} |" in md
+    rows = list(csv.DictReader(open(os.path.join(out, "report", "cells.csv"))))
+    assert len(rows) == 6 and {r["algorithm"] for r in rows} == {"mppn", "mpnds"}
+    for name in ("curves_mp_cargorobot.png", "fronts_mp_cargorobot.png"):
+        assert os.path.getsize(os.path.join(out, "report", name)) > 10_000
