@@ -23,7 +23,7 @@ import os
 import queue
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, NamedTuple, Optional, Tuple
+from typing import NamedTuple, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -218,12 +218,3 @@ class NativeStepper:
             vmap_method="broadcast_all",
         )
         return self._wrap(raw, fields)
-
-    def __getstate__(self) -> Any:  # thread pools do not pickle; rebuild lazily
-        s = dict(self.__dict__)
-        s.update(_pool=None, _scratch=None, _lock=None)
-        return s
-
-    def __setstate__(self, s) -> None:
-        self.__dict__.update(s)
-        self._scratch, self._lock = queue.SimpleQueue(), threading.Lock()

@@ -51,8 +51,8 @@ class Policy:
     num_params: int
     init: Callable[[jax.Array], jax.Array]
     apply: Callable[[jax.Array, jax.Array], jax.Array]
-    prepare: Callable = None
-    apply_prepared: Callable = None
+    prepare: Callable[[jax.Array], object]
+    apply_prepared: Callable[[object, jax.Array], jax.Array]
 
 
 def make_policy(

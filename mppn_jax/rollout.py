@@ -40,18 +40,15 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
     num_obj = env.num_objectives
     mean = env.aggregation == "mean"
 
-    prepare = policy.prepare or (lambda theta: theta)
-    act = policy.apply_prepared or policy.apply
-
     def episode(theta, key):
         state = env.reset(key)
         # Unflatten θ once per episode: inside the step the slicing costs as much as the MLP.
-        params = prepare(theta)
+        params = policy.prepare(theta)
 
         def body(carry, _):
             state, total, count = carry
             alive = 1.0 - state.done
-            action = act(params, state.obs)
+            action = policy.apply_prepared(params, state.obs)
             state = env.step(state, action)
             total = total + alive * state.reward
             count = count + alive
