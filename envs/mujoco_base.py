@@ -14,8 +14,9 @@ Solver settings: ``solver_options`` (per env, chosen for throughput on CPU) over
 ``<option>``; pass ``solver_options={}`` to an env's factory to get the XML defaults.
 
 Backends: ``backend="mjx"`` (default; XLA physics, the choice on GPU/TPU) or ``"mujoco"`` (MuJoCo
-C on ``nthread`` threads behind a ``jax.pure_callback``, ``envs.mujoco_native``; the choice on
-CPU). Only the physics differs; observations and terms are the same code.
+C's batched simulation on ``nthread`` threads behind a ``jax.pure_callback``,
+``envs.mujoco_native``; the choice on CPU). Only the physics differs; observations and terms are
+the same code.
 """
 
 from __future__ import annotations
@@ -80,9 +81,21 @@ def physics_from_mujoco(d: "mujoco.MjData") -> Physics:
     )
 
 
-def load_model(xml: str, solver_options: Dict[str, Any]) -> "mujoco.MjModel":
-    """Load a brax XML model and apply solver overrides (field names of ``mjOption``)."""
-    model = mujoco.MjModel.from_xml_path(brax_asset(xml))
+def load_model(xml: str, solver_options: Dict[str, Any], rne_sensor: bool = False) -> "mujoco.MjModel":
+    """Load a brax XML model and apply solver overrides (field names of ``mjOption``).
+
+    ``rne_sensor`` adds one accelerometer (on a new site of the first body) so that MuJoCo C
+    fills ``cfrc_ext`` in every ``mj_forward``, as it does only when a sensor needs it; sensors
+    do not act on the dynamics, so the physics is bit-for-bit that of the plain model.
+    """
+    if rne_sensor:
+        spec = mujoco.MjSpec.from_file(brax_asset(xml))
+        spec.worldbody.first_body().add_site(name="mppn_rne_probe")
+        spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                        objname="mppn_rne_probe", name="mppn_rne_probe")
+        model = spec.compile()
+    else:
+        model = mujoco.MjModel.from_xml_path(brax_asset(xml))
     for key, value in solver_options.items():
         if key == "disableflags":
             model.opt.disableflags = int(model.opt.disableflags) | int(value)
@@ -106,7 +119,8 @@ class MujocoEnv(Env):
         alpha: energy scale α of ``−α‖a‖²``.
         physics_fields: the ``Physics`` fields ``observe``/``terms``/``initial_info`` read
             (the ``mujoco`` backend copies only these out of MuJoCo C).
-        rne_postconstraint: fill ``cfrc_ext`` etc. after each step (lazy in MuJoCo C).
+        rne_postconstraint: the env reads ``cfrc_ext`` (filled after each step; MuJoCo C needs
+            a sensor for it, see ``load_model``).
 
     Args:
         solver_options: ``mjOption`` overrides (default: the env's throughput settings).
@@ -140,8 +154,8 @@ class MujocoEnv(Env):
         if backend == "mujoco":
             from envs.mujoco_native import NativeStepper
 
-            self.native = NativeStepper(self.mj_model, self.frame_skip, self.physics_fields,
-                                        self.rne_postconstraint, nthread)
+            model = load_model(self.xml, opts, rne_sensor=True) if self.rne_postconstraint else self.mj_model
+            self.native = NativeStepper(model, self.frame_skip, self.physics_fields, self.rne_postconstraint, nthread)
         self.action_size = int(self.mj_model.nu)
         rng = self.mj_model.actuator_ctrlrange.astype(np.float32)
         self.ctrl_low, self.ctrl_high = rng[:, 0], rng[:, 1]

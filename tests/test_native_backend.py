@@ -125,3 +125,33 @@ def test_bad_backend_options_are_rejected_before_compiling(options, needle):
     with pytest.raises(ConfigError, match="config.env_options") as e:
         evolve(Config(**{**TINY, "env_options": options}))
     assert needle in str(e.value)
+
+
+def test_rne_sensor_model_keeps_the_physics_and_fills_cfrc_ext():
+    """MuJoCo C fills ``cfrc_ext`` only for sensors that need it: the humanoid's native model
+    carries one accelerometer, which must not change the dynamics and must give what an explicit
+    ``mj_rnePostConstraint`` after ``mj_step`` gives (the oracle's and Gymnasium's reading)."""
+    from envs.humanoid import Humanoid
+    from envs.mujoco_base import load_model
+
+    opts = Humanoid.default_solver_options
+    plain, probed = load_model(Humanoid.xml, opts), load_model(Humanoid.xml, opts, rne_sensor=True)
+    assert plain.nsensor == 0 and probed.nsensor == 1
+    a, b = mujoco.MjData(plain), mujoco.MjData(probed)
+    mujoco.mj_forward(plain, a)
+    mujoco.mj_forward(probed, b)
+    ctrl = np.random.default_rng(3).uniform(-0.4, 0.4, (15, plain.nu))
+    touched = False
+    for c in ctrl:
+        a.ctrl[:] = b.ctrl[:] = c
+        mujoco.mj_step(plain, a, 5)
+        mujoco.mj_rnePostConstraint(plain, a)
+        mujoco.mj_step(probed, b, 5)
+        np.testing.assert_array_equal(b.qpos, a.qpos)
+        np.testing.assert_array_equal(b.cfrc_ext, a.cfrc_ext)
+        touched |= bool(np.any(a.cfrc_ext != 0))
+    assert touched  # the feet reached the floor, so the comparison covered contact forces
+    with pytest.raises(ValueError, match="rne_postconstraint"):
+        from envs.mujoco_native import NativeStepper
+
+        NativeStepper(plain, 5, ("qpos", "cfrc_ext"), rne_postconstraint=True)
