@@ -8,12 +8,18 @@ For every env and population size, in one process:
     behind a callback, one XLA device); env steps/s = N·T / step time, compile time reported
     separately; ``rollout_share`` = rollout-only time / step time (the rest is the generation
     overhead: DE, sorting, crowding, metrics).
-(b) ``reference``: what a CPU user would otherwise write: MuJoCo C stepping the same tuned model
-    for the same population with ``mujoco.rollout`` on all cores, ``frame_skip`` physics steps
-    per call, and the same 2×64 tanh MLP evaluated in numpy between control steps (its input
-    is ``concat(qpos, qvel)`` cut/padded to the env's observation size).
-(c) ``limit``: physics alone in MuJoCo C (``mujoco.rollout``, all cores, zero controls, one call
-    of N × T·frame_skip steps).
+(b) ``reference``: what a CPU user would otherwise write: MuJoCo C (``mujoco.batch.Batch``, the
+    faster of MuJoCo's two batched APIs here) stepping the same tuned model for the same
+    population on all cores, ``frame_skip`` physics steps per call, the env's own observation
+    from the batch's fields, and the same 2×64 tanh MLP (the generation's parameters) evaluated
+    in numpy between control steps.
+(c) ``limit``: physics alone in MuJoCo C (all cores, zero controls, one call of N × T·frame_skip
+    steps), likewise with both APIs; ``limit_env_steps_per_s`` is the faster. Zero controls are
+    cheaper physics than a policy's (no joint limits hit, feet still), and the physics' cost
+    depends on the trajectory, so for the ``mujoco`` backend ``replay_limit_*`` is also reported:
+    the controls of one of our own rollouts (the generation's population) replayed open-loop
+    from its starting state in one ``Batch.rollout`` call, i.e. physics alone for exactly the
+    work our step does; ``ratio_to_replay_limit`` divides by it.
 
 Prints JSON records (``env, population_size, horizon, backend, env_steps_per_s, compile_s,
 reference_env_steps_per_s, limit_env_steps_per_s, ratio_to_reference, ratio_to_limit``).
@@ -32,6 +38,7 @@ import time
 import jax
 import jax.numpy as jnp
 import mujoco
+import mujoco.batch
 import mujoco.rollout
 import numpy as np
 
@@ -59,9 +66,38 @@ def numpy_policy(ws, bs, obs):
     return np.tanh(x)
 
 
+class _Recorder:
+    """Wraps a ``NativeStepper.step_host`` (installed before anything is traced) to log one
+    evaluation's starting rows and per-step controls when ``log`` is a list."""
+
+    def __init__(self, native):
+        self.step_host, self.log = native.step_host, None
+        native.step_host = self
+
+    def __call__(self, raw, ctrl):
+        if self.log is not None:
+            self.log.append((np.array(raw) if not self.log else None, np.array(ctrl)))
+        return self.step_host(raw, ctrl)
+
+
+def replay_limit(native, log) -> float:
+    """Env steps/s of MuJoCo C replaying a logged evaluation's controls open-loop from its
+    starting rows, in one ``Batch.rollout`` call: physics alone for exactly that work."""
+    rows = log[0][0].reshape(-1, 2 * native.state_size).view(np.float64)
+    n, horizon = rows.shape[0], len(log)
+    ctrl = np.stack([c.reshape(n, -1) for _, c in log], axis=1).astype(np.float64)  # (n, T, nu)
+    control = np.repeat(ctrl, native.frame_skip, axis=1)
+    batch = mujoco.batch.Batch(native.model, nsim=n, nthread=native.nthread)
+    batch.state[:] = rows
+    t0 = time.perf_counter()
+    batch.rollout(horizon * native.frame_skip, control=control, record=(mujoco.mjtState.mjSTATE_TIME,))
+    return n * horizon / (time.perf_counter() - t0)
+
+
 def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
     options = {"backend": backend} if backend == "mjx" else {"backend": backend, "nthread": threads}
     env = envs.make(name, **options)
+    recorder = _Recorder(env.native) if env.native is not None else None
     problem = env_problem(env, horizon=horizon)
     config = Config(env=name, env_options=options, population_size=p, horizon=horizon, generations=1, progress=False)
     static, knobs, eps = resolve(config, problem)
@@ -89,59 +125,98 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
         f = evaluate(jax.random.PRNGKey(r), state.population)
     jax.block_until_ready(f)
     rollout_s = (time.perf_counter() - t0) / reps
-    return env, problem, state, {"env_steps_per_s": p * horizon / step_s, "compile_s": compile_s,
-                                 "step_s": step_s, "rollout_s": rollout_s, "rollout_share": rollout_s / step_s}
+    out = {"env_steps_per_s": p * horizon / step_s, "compile_s": compile_s,
+           "step_s": step_s, "rollout_s": rollout_s, "rollout_share": rollout_s / step_s}
+    if recorder is not None:
+        recorder.log = []
+        jax.block_until_ready(evaluate(jax.random.PRNGKey(0), state.population))
+        log, recorder.log = recorder.log, None
+        out["replay_limit_env_steps_per_s"] = replay_limit(env.native, log)
+    return env, problem, state, out
 
 
 def measure_reference(env, problem, params, p, horizon, nthread):
+    """The reference a CPU user would write, and the physics-only limits.
+
+    Reference: ``mujoco.batch.Batch`` on ``nthread`` threads stepping the env's model
+    ``frame_skip`` substeps per call, the env's own observation computed from the batch's bound
+    fields (one jitted ``vmap(env.observe)`` call per control step), and the same MLP policy
+    (the generation's parameters) evaluated in numpy. Limits: zero controls, one call of
+    T·frame_skip substeps, with ``mujoco.rollout`` and with ``Batch``.
+
+    Returns ``{"reference_batch", "limit_rollout", "limit_batch"}`` in env steps/s.
+    """
     from jax.flatten_util import ravel_pytree
 
+    from envs.mujoco_base import Physics, load_model
     from mppn_jax.policy import MLP
 
-    model = env.mj_model
-    obs_size = env.observation_size
+    # cfrc_ext is only filled for a sensor that needs it (see envs.mujoco_native).
+    model = load_model(env.xml, env.solver_options, rne_sensor=env.rne_postconstraint)
+    obs_size = env.observation_size  # a jax.eval_shape: once, not per control step
     module = MLP((64, 64), env.action_size, "tanh")
     template = module.init(jax.random.PRNGKey(0), jnp.zeros((obs_size,)))
     _, unravel = ravel_pytree(template)
     ws, bs = numpy_mlp(np.asarray(params), unravel, p)
-    datas = [mujoco.MjData(model) for _ in range(nthread)]
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    fs = env.frame_skip
     d0 = mujoco.MjData(model)
     mujoco.mj_forward(model, d0)
-    size = mujoco.mj_stateSize(model, spec)
-    s0 = np.empty(size)
-    mujoco.mj_getState(model, d0, s0, spec)
-    state = np.tile(s0, (p, 1))
-    nq, nv = model.nq, model.nv
+    out = {}
+
+    batch = mujoco.batch.Batch(model, nsim=p, nthread=nthread)
+    views = {f: batch.bind(f) for f in env.physics_fields}
+    observe = jax.jit(jax.vmap(env.observe))
     lo, hi = env.ctrl_low, env.ctrl_high
-    runner = mujoco.rollout.Rollout(nthread=nthread)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    s0 = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, d0, s0, spec)
+    batch.state[:] = s0
+    batch.forward()  # the bound derived fields of the initial state
+    ctrl = batch.bind("ctrl")
+
+    def physics():
+        return Physics(**{f: (np.asarray(views[f], np.float32) if f in views else None) for f in Physics._fields})
+
+    def actions():
+        a = numpy_policy(ws, bs, np.asarray(observe(physics()), np.float64))
+        return np.clip(lo + 0.5 * (a + 1.0) * (hi - lo), lo, hi)
+
+    jax.block_until_ready(observe(physics()))  # compile outside the timing
     t0 = time.perf_counter()
     for _ in range(horizon):
-        qpos, qvel = state[:, 1 : 1 + nq], state[:, 1 + nq : 1 + nq + nv]
-        obs = np.concatenate([qpos, qvel], axis=1)
-        obs = obs[:, :obs_size] if obs.shape[1] >= obs_size else np.pad(obs, ((0, 0), (0, obs_size - obs.shape[1])))
-        a = numpy_policy(ws, bs, obs)
-        ctrl = np.clip(lo + 0.5 * (a + 1.0) * (hi - lo), lo, hi)[:, None, :]
-        out, _ = runner.rollout([model] * p, datas, state, ctrl, nstep=env.frame_skip)
-        state = out[:, -1, :]
-    ref_s = time.perf_counter() - t0
+        ctrl[:] = actions()
+        batch.step(nstep=fs)
+    out["reference_batch"] = p * horizon / (time.perf_counter() - t0)
+    batch.state[:] = s0
     t0 = time.perf_counter()
-    runner.rollout([model] * p, datas, np.tile(s0, (p, 1)), np.zeros((p, 1, model.nu)), nstep=horizon * env.frame_skip)
-    limit_s = time.perf_counter() - t0
-    runner.close() if hasattr(runner, "close") else None
-    return p * horizon / ref_s, p * horizon / limit_s
+    batch.step(nstep=horizon * fs)
+    out["limit_batch"] = p * horizon / (time.perf_counter() - t0)
+
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    s0 = np.empty(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, d0, s0, spec)
+    datas = [mujoco.MjData(model) for _ in range(nthread)]
+    with mujoco.rollout.Rollout(nthread=nthread) as runner:
+        t0 = time.perf_counter()
+        runner.rollout([model] * p, datas, np.tile(s0, (p, 1)), np.zeros((p, 1, model.nu)), nstep=horizon * fs)
+        out["limit_rollout"] = p * horizon / (time.perf_counter() - t0)
+    return out
 
 
 def markdown_table(paths) -> str:
-    """A README table from benchmark JSON files (``--table FILE ...``)."""
+    """A README table from benchmark JSON files (``--table FILE ...``); files written before the
+    replay limit existed show "–" in its columns."""
     rows = ["| env | N | backend | devices | env steps/s | compile s | rollout share | MuJoCo C + numpy MLP "
-            "| physics-only limit | / reference | / limit |", "|" + "---|" * 11]
+            "| physics-only limit | replay limit | / reference | / limit | / replay limit |", "|" + "---|" * 13]
     for path in paths:
         for r in json.load(open(path))["records"]:
+            replay = r.get("replay_limit_env_steps_per_s")
+            replay_cells = ("–", "–") if replay is None or r.get("ratio_to_replay_limit") is None else (f"{replay:,.0f}", f"{r['ratio_to_replay_limit']:.2f}")
             rows.append(
                 f"| {r['env']} | {r['population_size']} | {r['backend']} | {r['devices']} | {r['env_steps_per_s']:,.0f} "
                 f"| {r['compile_s']:.1f} | {100 * r['rollout_share']:.1f} % | {r['reference_env_steps_per_s']:,.0f} "
-                f"| {r['limit_env_steps_per_s']:,.0f} | {r['ratio_to_reference']:.2f} | {r['ratio_to_limit']:.2f} |"
+                f"| {r['limit_env_steps_per_s']:,.0f} | {replay_cells[0]} "
+                f"| {r['ratio_to_reference']:.2f} | {r['ratio_to_limit']:.2f} | {replay_cells[1]} |"
             )
     return "\n".join(rows)
 
@@ -165,14 +240,19 @@ def main(argv=None):
         for p in args.population_sizes:
             measured = [(b, measure_jax(name, p, args.horizon, args.reps, b, args.threads)) for b in args.backends]
             env, problem, state, _ = measured[0][1]
-            ref, limit = measure_reference(env, problem, state.population, p, args.horizon, args.threads)
+            refs = measure_reference(env, problem, state.population, p, args.horizon, args.threads)
+            ref = refs["reference_batch"]
+            limit = max(refs["limit_rollout"], refs["limit_batch"])
             for backend, (env, _, _, a) in measured:
                 records.append({
                     "env": name, "population_size": p, "horizon": args.horizon, "backend": backend,
                     "devices": jax.local_device_count() if env.shardable else 1, **a,
                     "solver_options": env.solver_options,
                     "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
+                    **{f"{k}_env_steps_per_s": v for k, v in refs.items()},
                     "ratio_to_reference": a["env_steps_per_s"] / ref, "ratio_to_limit": a["env_steps_per_s"] / limit,
+                    "ratio_to_replay_limit": (a["env_steps_per_s"] / a["replay_limit_env_steps_per_s"]
+                                              if "replay_limit_env_steps_per_s" in a else None),
                     "threads": args.threads,
                 })
                 print(json.dumps(records[-1]), flush=True)
