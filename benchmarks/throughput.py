@@ -243,10 +243,10 @@ def main(argv=None):
             refs = measure_reference(env, problem, state.population, p, args.horizon, args.threads)
             ref = refs["reference_batch"]
             limit = max(refs["limit_rollout"], refs["limit_batch"])
-            for backend, (env, _, _, a) in measured:
+            for backend, (env, prob, _, a) in measured:
                 records.append({
                     "env": name, "population_size": p, "horizon": args.horizon, "backend": backend,
-                    "devices": jax.local_device_count() if env.shardable else 1, **a,
+                    "devices": uses_devices(prob), **a,
                     "solver_options": env.solver_options,
                     "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
                     **{f"{k}_env_steps_per_s": v for k, v in refs.items()},

@@ -37,8 +37,6 @@ from envs.mujoco_base import Physics
 # time, qpos, qvel, act, history, plugin, the solver warm start and every user input (ctrl,
 # applied forces, mocap, eq_active, userdata): the rows of ``mujoco.batch.Batch``.
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
-# Fields read straight out of the state vector rather than bound as outputs.
-_IN_STATE = {"qpos": mujoco.mjtState.mjSTATE_QPOS, "qvel": mujoco.mjtState.mjSTATE_QVEL}
 _ACC = int(mujoco.mjtStage.mjSTAGE_ACC)
 _NONE = int(mujoco.mjtStage.mjSTAGE_NONE)
 
@@ -66,11 +64,9 @@ def _field_shape(model, name: str) -> Tuple[int, ...]:
     return shapes[name]
 
 
-def _quaternion_joints(model) -> Tuple[int, ...]:
-    """qpos addresses of the free and ball joints' quaternions."""
-    free, ball = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
-    return tuple(int(a) + (3 if t == free else 0) for t, a in zip(model.jnt_type, model.jnt_qposadr)
-                 if t in (free, ball))
+def _has_quaternions(model) -> bool:
+    """Whether any joint (free or ball) keeps a quaternion in qpos."""
+    return any(int(t) in (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)) for t in model.jnt_type)
 
 
 class NativeStepper:
@@ -99,8 +95,9 @@ class NativeStepper:
         self._ctrl = _slice(model, mujoco.mjtState.mjSTATE_CTRL)
         self._qpos = _slice(model, mujoco.mjtState.mjSTATE_QPOS)
         self._qvel = _slice(model, mujoco.mjtState.mjSTATE_QVEL)
-        self._quats = _quaternion_joints(model)
-        self._in_state = {f: _slice(model, b) for f, b in _IN_STATE.items() if f in self.fields}
+        self._has_quats = _has_quaternions(model)
+        # qpos and qvel are read straight out of the state rows rather than bound as outputs.
+        self._in_state = {f: sl for f, sl in (("qpos", self._qpos), ("qvel", self._qvel)) if f in self.fields}
         self._bound = tuple(f for f in self.fields if f not in self._in_state)
         # One batch per call size (the population, or 1 when a test steps one member); a
         # batch's calls must not overlap, so each call holds the lock.
@@ -131,13 +128,9 @@ class NativeStepper:
             state = b.state
             state[:, self._qpos] = qpos
             state[:, self._qvel] = qvel
-            if self._quats:  # as mjx.forward does to the reset's noisy quaternions
-                q = state[:, self._qpos]
-                for j in range(q.shape[0]):
-                    row = np.ascontiguousarray(q[j])
+            if self._has_quats:  # as mjx.forward does to the reset's noisy quaternions
+                for row in state[:, self._qpos]:  # contiguous views of the rows: normalised in place
                     mujoco.mj_normalizeQuat(self.model, row)
-                    q[j] = row
-                state[:, self._qpos] = q
             b.forward(stage=_ACC)
             return self._outputs(b, bound, batch)
 
