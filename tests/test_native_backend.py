@@ -155,3 +155,18 @@ def test_rne_sensor_model_keeps_the_physics_and_fills_cfrc_ext():
         from envs.mujoco_native import NativeStepper
 
         NativeStepper(plain, 5, ("qpos", "cfrc_ext"), rne_postconstraint=True)
+
+
+def test_reset_normalises_quaternions_as_mujoco_does():
+    """The humanoid's noisy reset quaternion is normalised (as ``mjx.forward`` does), with
+    MuJoCo's own ``mj_normalizeQuat`` as the oracle; other coordinates pass through."""
+    hum = envs.make("mp_humanoid", backend="mujoco", nthread=2)
+    m = hum.native.model
+    q = (m.qpos0 + np.random.default_rng(4).uniform(-0.1, 0.1, (5, m.nq))).astype(np.float32)
+    raw, _ = hum.native.reset_host(q, np.zeros((5, m.nv), np.float32))
+    qpos = raw.view(np.float64)[:, 1 : 1 + m.nq]
+    for j in range(5):
+        expected = q[j].astype(np.float64)
+        mujoco.mj_normalizeQuat(m, expected)
+        np.testing.assert_array_equal(qpos[j], expected)
+    assert np.any(np.abs(np.linalg.norm(q[:, 3:7], axis=1) - 1) > 1e-3)  # the input was not unit
