@@ -65,11 +65,18 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         flat_keys = jnp.tile(keys, (p, 1)) if keys.ndim == 2 else jnp.tile(keys, p)
         # Envs whose physics runs on the host (MuJoCo C threads) keep one XLA device.
         sharding = population_sharding(p * episodes_per_member) if shard and getattr(env, "shardable", True) else None
-        if sharding is not None:
+        if sharding is None:
+            f = jax.vmap(episode)(flat_theta, flat_keys)  # (P*E, M)
+        else:
             # Split the members over all local devices (on CPU: one per core with
             # --xla_force_host_platform_device_count); each member's rollout is independent.
-            flat_theta = jax.lax.with_sharding_constraint(flat_theta, sharding)
-        f = jax.vmap(episode)(flat_theta, flat_keys)  # (P*E, M)
+            # shard_map, not a sharding constraint on one global vmap: a batched while_loop
+            # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
+            # every solver iteration, which synchronises them several times per physics step.
+            spec = jax.sharding.PartitionSpec("members")
+            f = jax.shard_map(jax.vmap(episode), mesh=sharding.mesh, in_specs=(spec, spec), out_specs=spec,
+                              check_vma=False)(
+                flat_theta, flat_keys)  # (P*E, M)
         return jnp.mean(f.reshape(p, episodes_per_member, num_obj), axis=1)
 
     return evaluate
