@@ -113,10 +113,18 @@ def replicated_sharding():
 
 
 def compiler_options():
-    """XLA options for our compiles. On CPU the fusion emitters are off: with them, vmapped
-    MJX kinematics of long chains (MP-Pusher) ran ~2000x slower (jax-ml/jax#33761,
-    google-deepmind/mujoco#2957), and compiles take about twice as long."""
-    return {"xla_cpu_use_fusion_emitters": False} if jax.default_backend() == "cpu" else None
+    """XLA options for our compiles. On CPU:
+
+    * the fusion emitters are off: with them, vmapped MJX kinematics of long chains
+      (MP-Pusher) ran ~2000x slower (jax-ml/jax#33761, google-deepmind/mujoco#2957), and
+      compiles take about twice as long;
+    * XLA's YNNPACK fusions are off: they wrap the many tiny per-member products of a vmapped
+      MJX step in library calls, and the MP-HalfCheetah rollout at N = 256 ran 1.31x faster
+      without them (the ``mujoco`` backend's MLP is not slower).
+    """
+    if jax.default_backend() != "cpu":
+        return None
+    return {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 def _compiled(fn, tag, static, problem: Problem, *args):
