@@ -21,6 +21,7 @@ the same code.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import os
 from typing import Any, Dict, NamedTuple, Optional
@@ -32,6 +33,7 @@ import numpy as np
 from mujoco import mjx
 
 from envs.base import Env, State
+from envs.mjx_unroll import unroll_small_ops
 
 BACKENDS = ("mjx", "mujoco")
 SOLVER_FIELDS = ("iterations", "ls_iterations", "timestep", "solver", "cone", "integrator", "tolerance", "ls_tolerance")
@@ -216,8 +218,11 @@ class MujocoEnv(Env):
             return self.native.step(data, ctrl)
         data = data.replace(ctrl=ctrl)
 
+        # MJX's per-member factorisations as element-wise code: see envs/mjx_unroll.py.
+        stepf = unroll_small_ops(functools.partial(mjx.step, self.mjx_model))
+
         def body(d, _):
-            return mjx.step(self.mjx_model, d), None
+            return stepf(d), None
 
         data, _ = jax.lax.scan(body, data, None, length=self.frame_skip)
         if self.rne_postconstraint:

@@ -1,0 +1,126 @@
+"""envs/mjx_unroll.py: the unrolled factorisations against numpy/scipy, control flow is
+rewritten through, large matrices keep the primitive, and an MJX step is unchanged."""
+
+from __future__ import annotations
+
+import functools
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+from mujoco import mjx
+
+import envs
+from envs.mjx_unroll import unroll_small_ops
+from mppn_jax.evolve import compiler_options
+
+
+def _primitives(fn, *args):
+    names = set()
+
+    def walk(jaxpr):
+        for e in jaxpr.eqns:
+            names.add(e.primitive.name)
+            for p in e.params.values():
+                for q in p if isinstance(p, (tuple, list)) else (p,):
+                    if hasattr(q, "eqns"):
+                        walk(q)
+                    elif hasattr(q, "jaxpr") and hasattr(q.jaxpr, "eqns"):
+                        walk(q.jaxpr)
+
+    walk(jax.make_jaxpr(fn)(*args).jaxpr)
+    return names
+
+
+def _spd(rng, batch, n):
+    a = rng.standard_normal((batch, n, n))
+    return a @ np.swapaxes(a, -1, -2) + n * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [1, 4, 9])
+def test_cholesky_matches_numpy(n):
+    a = _spd(np.random.default_rng(n), 6, n)
+    fn = unroll_small_ops(jnp.linalg.cholesky)
+    assert "cholesky" not in _primitives(fn, a[0].astype(np.float32))
+    got = jax.jit(jax.vmap(fn))(jnp.asarray(a, jnp.float32))
+    np.testing.assert_allclose(got, np.linalg.cholesky(a), rtol=2e-5, atol=2e-5)
+    assert np.all(np.triu(np.asarray(got), 1) == 0)
+
+
+def test_cholesky_of_an_indefinite_matrix_is_nan_like_lapack():
+    a = jnp.array([[1.0, 2.0], [2.0, 1.0]])
+    assert np.isnan(np.asarray(jnp.linalg.cholesky(a))).any()
+    assert np.isnan(np.asarray(unroll_small_ops(jnp.linalg.cholesky)(a))).any()
+
+
+@pytest.mark.parametrize("left,lower,trans,unit", list(itertools.product([True, False], repeat=4)))
+def test_triangular_solve_matches_scipy(left, lower, trans, unit):
+    rng = np.random.default_rng(0)
+    n, k = 7, 3
+    a = rng.standard_normal((n, n)) + 4 * np.eye(n)
+    a = np.tril(a) if lower else np.triu(a)
+    b = rng.standard_normal((n, k) if left else (k, n))
+
+    def solve(a, b):
+        return jax.lax.linalg.triangular_solve(a, b, left_side=left, lower=lower, transpose_a=trans,
+                                               unit_diagonal=unit)
+
+    fn = unroll_small_ops(solve)
+    assert "triangular_solve" not in _primitives(fn, a.astype(np.float32), b.astype(np.float32))
+    got = np.asarray(jax.jit(fn)(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)))
+    a_eff = a.copy()
+    if unit:
+        np.fill_diagonal(a_eff, 1.0)
+    op = a_eff.T if trans else a_eff
+    want = np.linalg.solve(op, b) if left else np.linalg.solve(op.T, b.T).T  # X op(A) = B
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    if left:  # and against scipy's LAPACK wrapper directly
+        ref = scipy.linalg.solve_triangular(a, b, lower=lower, trans=int(trans), unit_diagonal=unit)
+        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4)
+
+
+def test_rewrites_inside_control_flow_and_keeps_values():
+    def fn(a, x):
+        def body(c, _):
+            l = jnp.linalg.cholesky(a + c * jnp.eye(3))
+            y = jax.scipy.linalg.cho_solve((l, True), x)
+            return c + 1.0, y
+
+        c, ys = jax.lax.scan(body, 0.0, None, length=3)
+        w = jax.lax.while_loop(lambda v: v[0] < 3, lambda v: (v[0] + 1, jax.scipy.linalg.solve_triangular(
+            jnp.linalg.cholesky(a), v[1], lower=True) + 1.0), (0, x))[1]
+        z = jax.lax.cond(c > 2.0, lambda: jnp.linalg.cholesky(a)[0], lambda: x)
+        return ys, w, z
+
+    a = jnp.asarray(_spd(np.random.default_rng(1), 1, 3)[0], jnp.float32)
+    x = jnp.arange(3.0)
+    fast = unroll_small_ops(fn)
+    assert not {"cholesky", "triangular_solve"} & _primitives(fast, a, x)
+    for got, want in zip(jax.jit(fast)(a, x), fn(a, x)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_matrices_above_max_size_keep_the_primitive():
+    a = jnp.eye(5)
+    assert "cholesky" in _primitives(unroll_small_ops(jnp.linalg.cholesky, max_size=4), a)
+    assert "cholesky" not in _primitives(unroll_small_ops(jnp.linalg.cholesky, max_size=5), a)
+
+
+def test_mjx_step_is_unchanged_to_float32_rounding():
+    env = envs.make("mp_halfcheetah")
+    reset = jax.jit(jax.vmap(lambda k: env.reset(k).data))
+    data = reset(jax.random.split(jax.random.PRNGKey(0), 4)).replace(ctrl=jnp.full((4, env.action_size), 0.7))
+    step = functools.partial(mjx.step, env.mjx_model)
+    fast = unroll_small_ops(step)
+    assert not {"cholesky", "triangular_solve"} & _primitives(jax.vmap(fast), data)
+
+    def run(f):
+        scan = jax.jit(lambda d: jax.lax.scan(lambda d, _: (jax.vmap(f)(d), None), d, None, length=10)[0])
+        return scan.lower(data).compile(compiler_options=compiler_options())(data)
+
+    a, b = run(step), run(fast)
+    np.testing.assert_allclose(b.qpos, a.qpos, atol=1e-5)
+    np.testing.assert_allclose(b.qvel, a.qvel, atol=1e-3)
