@@ -17,16 +17,22 @@ safety   ``height_deviation``  ``−|z_torso − z_torso,init|``, the initial he
                                as the target (eq. 15)
 =======  ====================  ===========================================================
 
-Solver settings (``default_solver_options``): Newton with ``iterations = 2``,
+Solver settings (``default_solver_options``): Newton with ``iterations = 3``,
 ``ls_iterations = 4`` (XML: 4 and 50). The issue's first probe used ``iterations = 1``; at
 T = 1000 that diverges for some random MLP policies (1 of 64 went NaN, others reached torso
-heights 500 m and |v_x| ≈ 9), while ``iterations = 2`` gives the same ranges as the XML
-defaults. Cost in fidelity, measured in MuJoCo C from v4 reset states under uniform random
-actions (8 episodes): tuned vs XML defaults max |Δqpos| = 0.44 after 20 control steps, 3.6 after
-200 (random actions are chaotic), max |Δ episode-mean objective| = 0.11 / 0.13; for
-``iterations = 1`` the same figures are 0.62 / 95.6 and 0.32 / 3.07. MJX with the tuned
-settings tracks MuJoCo C with the same settings to 5e-5 in qpos over 20 steps
-(``tests/test_mujoco_envs.py``).
+heights 500 m and |v_x| ≈ 9). Earlier stops used ``iterations = 2``, chosen from one 20-step
+MJX-vs-C trajectory; over 5 reset draws with random actions, MJX and MuJoCo C with that
+setting were 2e-3 to 7e-2 apart in qpos after 20 control steps in 3 episodes (the truncated
+solvers' iterates differ, and contacts amplify the difference). With 3 iterations both follow
+the XML defaults' trajectories on those episodes (largest gap 5e-3, one episode; the others
+≤ 1e-4), at 1.25× the cost of 2 iterations in the MJX rollout. One line-search iteration would
+be 1.2× faster again, but MJX's line search then differs from C's on every episode (2e-2 to
+5e-1 in qpos after 20 steps). Cost in fidelity, measured in MuJoCo C from v4 reset states
+under uniform random actions (8 episodes): ``iterations = 2`` vs the XML defaults max |Δqpos|
+= 0.29 after 20 control steps, 2.6 after 200 (random actions are chaotic), max |Δ episode-mean
+objective| = 0.09 / 0.18; for ``iterations = 1`` 0.42 / 32 and 0.21 / 1.06; ``iterations = 3``
+gave the XML defaults' results on the 5 MJX-vs-C episodes above. MJX with the tuned settings
+tracks MuJoCo C with the same settings over 20 steps (``tests/test_mujoco_envs.py``).
 
 Normalisation (episode means, T = 1000; measured with the zero-action policy and 64 random
 2×64 MLP policies from the Glorot initialiser, tuned settings; rounded outward):
@@ -58,7 +64,7 @@ class HalfCheetah(MujocoEnv):
     xml = "half_cheetah.xml"
     frame_skip = 5
     # Throughput settings (CPU): see README "MP-MuJoCo solver settings" and the fidelity test.
-    default_solver_options = {"iterations": 2, "ls_iterations": 4}
+    default_solver_options = {"iterations": 3, "ls_iterations": 4}
     alpha = 0.1
     party_names = ("efficiency", "safety")
     objectives = (
