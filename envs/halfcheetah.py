@@ -35,7 +35,7 @@ gave the XML defaults' results on the 5 MJX-vs-C episodes above. MJX with the tu
 tracks MuJoCo C with the same settings over 20 steps (``tests/test_mujoco_envs.py``).
 
 Normalisation (episode means, T = 1000; measured with the zero-action policy and 64 random
-2×64 MLP policies from the Glorot initialiser, tuned settings; rounded outward):
+2×64 MLP policies from the Glorot initialiser, with the earlier ``iterations = 2``; rounded outward):
 
 ====================  =====  =====  =========================================================
 objective             low    high   how

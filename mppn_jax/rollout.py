@@ -73,10 +73,11 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
             # shard_map, not a sharding constraint on one global vmap: a batched while_loop
             # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
             # every solver iteration, which synchronises them several times per physics step.
+            # check_vma=False: MJX's lax.cond branches mix per-device and replicated values.
             spec = jax.sharding.PartitionSpec("members")
-            f = jax.shard_map(jax.vmap(episode), mesh=sharding.mesh, in_specs=(spec, spec), out_specs=spec,
-                              check_vma=False)(
-                flat_theta, flat_keys)  # (P*E, M)
+            sharded = jax.shard_map(jax.vmap(episode), mesh=sharding.mesh, in_specs=(spec, spec),
+                                    out_specs=spec, check_vma=False)
+            f = sharded(flat_theta, flat_keys)  # (P*E, M)
         return jnp.mean(f.reshape(p, episodes_per_member, num_obj), axis=1)
 
     return evaluate
