@@ -151,6 +151,8 @@ class MujocoEnv(Env):
         self.backend = backend
         self.mj_model = load_model(self.xml, opts)
         self.mjx_model = mjx.put_model(self.mj_model)
+        # MJX's per-member factorisations as element-wise code: see envs/mjx_unroll.py.
+        self._mjx_step = unroll_small_ops(functools.partial(mjx.step, self.mjx_model))
         self.native = None
         self.shardable = backend == "mjx"  # the C backend threads inside one callback instead
         if backend == "mujoco":
@@ -218,11 +220,8 @@ class MujocoEnv(Env):
             return self.native.step(data, ctrl)
         data = data.replace(ctrl=ctrl)
 
-        # MJX's per-member factorisations as element-wise code: see envs/mjx_unroll.py.
-        stepf = unroll_small_ops(functools.partial(mjx.step, self.mjx_model))
-
         def body(d, _):
-            return stepf(d), None
+            return self._mjx_step(d), None
 
         data, _ = jax.lax.scan(body, data, None, length=self.frame_skip)
         if self.rne_postconstraint:
