@@ -120,11 +120,20 @@ def compiler_options():
       compiles take about twice as long;
     * XLA's YNNPACK fusions are off: they wrap the many tiny per-member products of a vmapped
       MJX step in library calls, and the MP-HalfCheetah rollout at N = 256 ran 1.31x faster
-      without them (the ``mujoco`` backend's MLP is not slower).
+      without them (the ``mujoco`` backend's MLP is not slower);
+    * Eigen's matrix products run on the calling thread, not on XLA's intra-op thread pool:
+      the rollout already keeps every core busy (one device per core), and handing each of
+      the many small per-member products of a vmapped MJX step to the pool cost more than the
+      product (MJX rollouts at N = 256: MP-HalfCheetah 1.32x faster, MP-Hopper 1.59x). A
+      product's rounding then also no longer depends on the size of the pool.
     """
     if jax.default_backend() != "cpu":
         return None
-    return {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": ""}
+    return {
+        "xla_cpu_use_fusion_emitters": False,
+        "xla_cpu_experimental_ynn_fusion_type": "",
+        "xla_cpu_multi_thread_eigen": False,
+    }
 
 
 def _compiled(fn, tag, static, problem: Problem, *args):
