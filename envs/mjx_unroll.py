@@ -1,20 +1,25 @@
-"""Re-express MJX's small dense factorisations as element-wise code for XLA:CPU (issue 3).
+"""Re-express MJX's dense factorisations as element-wise code for XLA:CPU (issue 3).
 
 Under ``vmap`` over a population, XLA:CPU runs MJX's per-member ``cholesky`` and
-``triangular_solve`` (the Newton solver's Hessian, the mass matrix) as one LAPACK call per
-member, each wrapped in layout transposes. For the small, static sizes of the MP-MuJoCo models
-the same arithmetic written as element-wise operations over the batch is much cheaper (README,
-"Throughput": 1.23× on the whole MP-HalfCheetah rollout at N = 256).
+``triangular_solve`` (the Newton solver's Hessian, the mass matrix) as jaxlib's batched LAPACK
+kernels: one LAPACK call per member, each wrapped in layout transposes. For the small, static
+sizes of the MP-MuJoCo models the same arithmetic written as element-wise operations over the
+batch is much cheaper (README, "Throughput": 1.23x on the whole MP-HalfCheetah rollout at
+N = 256). The LAPACK kernels also split the batch over XLA's intra-op thread pool and wait for
+it from inside a pool thread: with one device per core that deadlocked the MP-Humanoid
+rollout at N = 256 (on 1 device too), so no LAPACK call is left at any size.
 
 ``unroll_small_ops(fn)`` traces ``fn`` to a jaxpr and evaluates it again with these two
 primitives replaced (the "custom jaxpr interpreter" pattern of the JAX documentation):
 
-* ``cholesky``: the Cholesky–Banachiewicz recurrence, unrolled (lower factor, zeros above,
-  NaN where the matrix is not positive definite, as LAPACK's result is unusable there too);
-* ``triangular_solve``: forward/backward substitution, unrolled.
+* up to ``max_size``: the Cholesky–Banachiewicz recurrence and forward/backward substitution,
+  one expression per element (fastest, but the code grows as ``n³``);
+* above it (the humanoid, nv = 27): right-looking Cholesky and column-oriented substitution,
+  one vectorised update per column (the code grows as ``n``).
 
-Higher-order primitives (``jit``, ``scan``, ``while``, ``cond``, custom-derivative calls) are
-re-expressed with the matching ``lax`` control flow around rewritten bodies; every other
+Both give NaN where the matrix is not positive definite, as LAPACK's result is unusable there
+too. Higher-order primitives (``jit``, ``scan``, ``while``, ``cond``, custom-derivative calls)
+are re-expressed with the matching ``lax`` control flow around rewritten bodies; every other
 primitive is bound unchanged. It is meant for forward simulation: custom derivative rules are
 inlined away. Rewriting ``dot_general`` and ``cumsum`` the same way was measured as well and
 gained nothing. The arithmetic is the same up to summation order, so results agree with the
@@ -28,19 +33,20 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 from jax.extend import core as jcore
 
-DEFAULT_MAX_SIZE = 16  # every MP-MuJoCo model but the humanoid (nv = 27: compiles 2.4x slower)
+DEFAULT_MAX_SIZE = 16  # element-wise for every MP-MuJoCo model but the humanoid (nv = 27: compiles 2.4x slower)
 
 
 def unroll_small_ops(fn: Callable, max_size: int = DEFAULT_MAX_SIZE) -> Callable:
-    """``fn`` with small factorisations re-expressed as element-wise code (same signature).
+    """``fn`` with its factorisations re-expressed without LAPACK (same signature).
 
     Args:
         fn: a function of array pytrees, traceable by ``jax.make_jaxpr``.
-        max_size: matrices up to ``max_size × max_size`` are unrolled; larger ones keep the
-            original primitive (the unrolled code grows as ``n³``).
+        max_size: matrices up to ``max_size × max_size`` are unrolled element by element
+            (that code grows as ``n³``); larger ones get the column-oriented forms.
 
     Returns:
         A function with ``fn``'s signature and values (to float32 rounding). It retraces ``fn``
@@ -50,6 +56,8 @@ def unroll_small_ops(fn: Callable, max_size: int = DEFAULT_MAX_SIZE) -> Callable
     def wrapped(*args):
         closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
         outs = _Interpreter(max_size).closed(closed, jax.tree_util.tree_leaves(args))
+        # An output that is a jaxpr literal comes back as numpy; ``fn`` gave a jax array.
+        outs = [jnp.asarray(o) if isinstance(o, np.ndarray) else o for o in outs]
         return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
 
     return wrapped
@@ -125,31 +133,56 @@ class _Interpreter:
 
     # ---- the factorisations -----------------------------------------------------------------
     def rule_cholesky(self, eqn, a):
-        n = a.shape[-1]
-        if n > self.max_size:
-            return eqn.primitive.bind(a, **eqn.params)
-        L = [[None] * n for _ in range(n)]
-        for i in range(n):
-            for j in range(i + 1):
-                s = a[..., i, j]
-                for k in range(j):
-                    s = s - L[i][k] * L[j][k]
-                L[i][j] = jnp.sqrt(s) if i == j else s / L[j][j]
-        zero = jnp.zeros(a.shape[:-2], a.dtype)
-        rows = [jnp.stack([L[i][j] if j <= i else zero for j in range(n)], axis=-1) for i in range(n)]
-        return jnp.stack(rows, axis=-2)
+        small = a.shape[-1] <= self.max_size
+        return _cholesky_elementwise(a) if small else _cholesky_columns(a)
 
     def rule_triangular_solve(self, eqn, a, b):
         p = eqn.params
-        if a.shape[-1] > self.max_size or jnp.iscomplexobj(a):
+        if jnp.iscomplexobj(a):
             return eqn.primitive.bind(a, b, **p)
+        solve = _solve_left_elementwise if a.shape[-1] <= self.max_size else _solve_left_columns
         if not p["left_side"]:  # X op(A) = B  <=>  op(A)^T X^T = B^T
-            x = _solve_left(a, jnp.swapaxes(b, -1, -2), p["lower"], not p["transpose_a"], p["unit_diagonal"])
+            x = solve(a, jnp.swapaxes(b, -1, -2), p["lower"], not p["transpose_a"], p["unit_diagonal"])
             return jnp.swapaxes(x, -1, -2)
-        return _solve_left(a, b, p["lower"], p["transpose_a"], p["unit_diagonal"])
+        return solve(a, b, p["lower"], p["transpose_a"], p["unit_diagonal"])
 
 
-def _solve_left(a, b, lower: bool, transpose: bool, unit: bool):
+def _cholesky_elementwise(a):
+    """Lower Cholesky factor of ``a`` (..., n, n): the Cholesky–Banachiewicz recurrence, one
+    expression per element (fastest for small ``n``; the code grows as ``n³``)."""
+    n = a.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = a[..., i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k]
+            L[i][j] = jnp.sqrt(s) if i == j else s / L[j][j]
+    zero = jnp.zeros(a.shape[:-2], a.dtype)
+    rows = [jnp.stack([L[i][j] if j <= i else zero for j in range(n)], axis=-1) for i in range(n)]
+    return jnp.stack(rows, axis=-2)
+
+
+def _cholesky_columns(a):
+    """Lower Cholesky factor of ``a`` (..., n, n), right-looking: one rank-1 update per column.
+
+    Each step works on whole ``(..., n, n)`` arrays, so the code grows as ``n`` (not ``n³``)
+    and XLA emits a few fused loops per column. Only the lower triangle of ``a`` is read, and
+    the upper triangle of the result is unspecified, as with LAPACK (``lax.linalg.cholesky``
+    zeroes it after the primitive). A non-positive pivot gives NaN from that column on
+    (LAPACK's result is unusable there too).
+    """
+    n = a.shape[-1]
+    cols = []
+    for k in range(n):
+        c = a[..., :, k] / jnp.sqrt(a[..., k, k])[..., None]  # (..., n)
+        cols.append(c)
+        if k + 1 < n:
+            a = a - c[..., :, None] * c[..., None, :]
+    return jnp.stack(cols, axis=-1)
+
+
+def _solve_left_elementwise(a, b, lower: bool, transpose: bool, unit: bool):
     """Solve ``op(A) X = B`` for triangular ``A`` (..., n, n) and ``B`` (..., n, k)."""
     n = a.shape[-1]
     at = (lambda i, j: a[..., j, i]) if transpose else (lambda i, j: a[..., i, j])
@@ -160,4 +193,22 @@ def _solve_left(a, b, lower: bool, transpose: bool, unit: bool):
         for j in range(i) if forward else range(i + 1, n):
             s = s - at(i, j)[..., None] * x[j]
         x[i] = s if unit else s / at(i, i)[..., None]
+    return jnp.stack(x, axis=-2)
+
+
+def _solve_left_columns(a, b, lower: bool, transpose: bool, unit: bool):
+    """Solve ``op(A) X = B`` for triangular ``A`` (..., n, n) and ``B`` (..., n, k).
+
+    Column-oriented substitution: once ``x_i`` is known, its contribution is removed from all
+    rows of ``B`` in one vectorised update. Only the triangle named by ``lower`` is read, as
+    LAPACK does: the other triangle only changes rows that are already solved.
+    """
+    n = a.shape[-1]
+    u = jnp.swapaxes(a, -1, -2) if transpose else a
+    forward = lower != transpose  # op(A) is lower triangular
+    x = [None] * n
+    for i in range(n) if forward else range(n - 1, -1, -1):
+        xi = b[..., i, :] if unit else b[..., i, :] / u[..., i, i][..., None]  # (..., k)
+        x[i] = xi
+        b = b - u[..., :, i, None] * xi[..., None, :]
     return jnp.stack(x, axis=-2)

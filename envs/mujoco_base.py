@@ -151,8 +151,9 @@ class MujocoEnv(Env):
         self.backend = backend
         self.mj_model = load_model(self.xml, opts)
         self.mjx_model = mjx.put_model(self.mj_model)
-        # MJX's per-member factorisations as element-wise code: see envs/mjx_unroll.py.
+        # MJX's per-member factorisations without LAPACK: see envs/mjx_unroll.py.
         self._mjx_step = unroll_small_ops(functools.partial(mjx.step, self.mjx_model))
+        self._mjx_forward = unroll_small_ops(functools.partial(mjx.forward, self.mjx_model))
         self.native = None
         self.shardable = backend == "mjx"  # the C backend threads inside one callback instead
         if backend == "mujoco":
@@ -206,7 +207,7 @@ class MujocoEnv(Env):
             data = self.native.reset(qpos, qvel)
         else:
             data = mjx.make_data(self.mjx_model).replace(qpos=qpos, qvel=qvel)
-            data = mjx.forward(self.mjx_model, data)
+            data = self._mjx_forward(data)
             if self.rne_postconstraint:
                 data = mjx.rne_postconstraint(self.mjx_model, data)
         p = self.physics(data)

@@ -1,5 +1,6 @@
-"""envs/mjx_unroll.py: the unrolled factorisations against numpy/scipy, control flow is
-rewritten through, large matrices keep the primitive, and an MJX step is unchanged."""
+"""envs/mjx_unroll.py: both forms of the factorisations (element-wise up to ``max_size``,
+column-oriented above) against numpy/scipy, control flow is rewritten through, no LAPACK call
+is left at any size, and an MJX step is unchanged."""
 
 from __future__ import annotations
 
@@ -40,37 +41,52 @@ def _spd(rng, batch, n):
     return a @ np.swapaxes(a, -1, -2) + n * np.eye(n)
 
 
+# max_size 16 takes the element-wise form for these sizes, max_size 0 the column form.
+@pytest.mark.parametrize("max_size", [16, 0])
 @pytest.mark.parametrize("n", [1, 4, 9])
-def test_cholesky_matches_numpy(n):
+def test_cholesky_matches_numpy(n, max_size):
     a = _spd(np.random.default_rng(n), 6, n)
-    fn = unroll_small_ops(jnp.linalg.cholesky)
+    fn = unroll_small_ops(jnp.linalg.cholesky, max_size=max_size)
     assert "cholesky" not in _primitives(fn, a[0].astype(np.float32))
     got = jax.jit(jax.vmap(fn))(jnp.asarray(a, jnp.float32))
     np.testing.assert_allclose(got, np.linalg.cholesky(a), rtol=2e-5, atol=2e-5)
     assert np.all(np.triu(np.asarray(got), 1) == 0)
 
 
-def test_cholesky_of_an_indefinite_matrix_is_nan_like_lapack():
+@pytest.mark.parametrize("max_size", [16, 0])
+def test_cholesky_of_an_indefinite_matrix_is_nan_like_lapack(max_size):
     a = jnp.array([[1.0, 2.0], [2.0, 1.0]])
     assert np.isnan(np.asarray(jnp.linalg.cholesky(a))).any()
-    assert np.isnan(np.asarray(unroll_small_ops(jnp.linalg.cholesky)(a))).any()
+    assert np.isnan(np.asarray(unroll_small_ops(jnp.linalg.cholesky, max_size=max_size)(a))).any()
 
 
+@pytest.mark.parametrize("max_size", [16, 0])
+def test_cholesky_reads_only_the_lower_triangle_like_lapack(max_size):
+    a = _spd(np.random.default_rng(3), 1, 5)[0]
+    junk = np.tril(a) + np.triu(np.full((5, 5), 7.0), 1)
+    chol = functools.partial(jax.lax.linalg.cholesky, symmetrize_input=False)  # the bare primitive
+    got = unroll_small_ops(chol, max_size=max_size)(jnp.asarray(junk, jnp.float32))
+    np.testing.assert_allclose(got, np.linalg.cholesky(a), rtol=2e-5, atol=2e-5)
+
+
+@pytest.mark.parametrize("max_size", [16, 0])
 @pytest.mark.parametrize("left,lower,trans,unit", list(itertools.product([True, False], repeat=4)))
-def test_triangular_solve_matches_scipy(left, lower, trans, unit):
+def test_triangular_solve_matches_scipy(left, lower, trans, unit, max_size):
     rng = np.random.default_rng(0)
     n, k = 7, 3
     a = rng.standard_normal((n, n)) + 4 * np.eye(n)
     a = np.tril(a) if lower else np.triu(a)
+    # LAPACK reads only the named triangle: junk in the other one must not matter.
+    a_in = a + (np.triu(np.full((n, n), 5.0), 1) if lower else np.tril(np.full((n, n), 5.0), -1))
     b = rng.standard_normal((n, k) if left else (k, n))
 
     def solve(a, b):
         return jax.lax.linalg.triangular_solve(a, b, left_side=left, lower=lower, transpose_a=trans,
                                                unit_diagonal=unit)
 
-    fn = unroll_small_ops(solve)
-    assert "triangular_solve" not in _primitives(fn, a.astype(np.float32), b.astype(np.float32))
-    got = np.asarray(jax.jit(fn)(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)))
+    fn = unroll_small_ops(solve, max_size=max_size)
+    assert "triangular_solve" not in _primitives(fn, a_in.astype(np.float32), b.astype(np.float32))
+    got = np.asarray(jax.jit(fn)(jnp.asarray(a_in, jnp.float32), jnp.asarray(b, jnp.float32)))
     a_eff = a.copy()
     if unit:
         np.fill_diagonal(a_eff, 1.0)
@@ -103,10 +119,23 @@ def test_rewrites_inside_control_flow_and_keeps_values():
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
-def test_matrices_above_max_size_keep_the_primitive():
-    a = jnp.eye(5)
-    assert "cholesky" in _primitives(unroll_small_ops(jnp.linalg.cholesky, max_size=4), a)
-    assert "cholesky" not in _primitives(unroll_small_ops(jnp.linalg.cholesky, max_size=5), a)
+def test_no_lapack_call_is_left_at_any_size():
+    # jaxlib's batched LAPACK kernels wait on XLA's intra-op pool from inside a pool thread;
+    # with a device per core that deadlocked the MP-Humanoid rollout at N = 256.
+    a = jnp.eye(30)
+    fn = lambda a: jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a), jnp.ones(30))
+    assert {"cholesky", "triangular_solve"} <= _primitives(fn, a)
+    for max_size in (4, 16, 30):
+        assert not {"cholesky", "triangular_solve"} & _primitives(unroll_small_ops(fn, max_size=max_size), a)
+
+
+def test_a_literal_output_comes_back_as_a_jax_array():
+    # MJX's Data carries constant leaves (contact geom ids); as jaxpr literals they came back
+    # as numpy, and MJX's own indexing with a tracer then failed.
+    fn = lambda x: (x + 1.0, jnp.asarray(np.full((2,), -1, np.int32)))
+    index = lambda f: jax.jit(lambda x: f(x)[1][(x[0] > 0).astype(jnp.int32)])(jnp.ones(3))
+    assert int(index(fn)) == -1
+    assert int(index(unroll_small_ops(fn))) == -1
 
 
 def test_mjx_step_is_unchanged_to_float32_rounding():
@@ -124,3 +153,12 @@ def test_mjx_step_is_unchanged_to_float32_rounding():
     a, b = run(step), run(fast)
     np.testing.assert_allclose(b.qpos, a.qpos, atol=1e-5)
     np.testing.assert_allclose(b.qvel, a.qvel, atol=1e-3)
+
+
+def test_the_humanoid_env_calls_no_lapack_kernel():
+    env = envs.make("mp_humanoid")  # nv = 27: the column-oriented forms
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    state = jax.eval_shape(jax.vmap(env.reset), keys)  # traced only, never run
+    action = jnp.zeros((2, env.action_size))
+    for fn, args in ((jax.vmap(env.reset), (keys,)), (jax.vmap(env.step), (state, action))):
+        assert not {"cholesky", "triangular_solve"} & _primitives(fn, *args)
