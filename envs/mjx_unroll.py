@@ -56,7 +56,7 @@ def unroll_small_ops(fn: Callable, max_size: int = DEFAULT_MAX_SIZE) -> Callable
     def wrapped(*args):
         closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
         outs = _Interpreter(max_size).closed(closed, jax.tree_util.tree_leaves(args))
-        # An output that is a jaxpr literal comes back as numpy; ``fn`` gave a jax array.
+        # An output that is a jaxpr constant or literal comes back as numpy; ``fn`` gave a jax array.
         outs = [jnp.asarray(o) if isinstance(o, np.ndarray) else o for o in outs]
         return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
 

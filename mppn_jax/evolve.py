@@ -124,8 +124,7 @@ def compiler_options():
     * Eigen's matrix products run on the calling thread, not on XLA's intra-op thread pool:
       the rollout already keeps every core busy (one device per core), and handing each of
       the many small per-member products of a vmapped MJX step to the pool cost more than the
-      product (MJX rollouts at N = 256: MP-HalfCheetah 1.32x faster, MP-Hopper 1.59x). A
-      product's rounding then also no longer depends on the size of the pool.
+      product (MJX rollouts at N = 256: MP-HalfCheetah 1.32x faster, MP-Hopper 1.59x).
     """
     if jax.default_backend() != "cpu":
         return None
