@@ -5,7 +5,8 @@ For every env and population size, in one process:
 (a) our jitted generation step (DE + rollout of N offspring × T steps + ranking, selection,
     negotiation, archive, metrics) on each ``--backends`` entry: ``mjx`` (XLA physics, the
     population split over all local devices) and ``mujoco`` (MuJoCo C on ``--threads`` threads
-    behind a callback, one XLA device); env steps/s = N·T / step time, compile time reported
+    behind a callback, the population likewise split: each device steps its part on
+    ``threads // devices`` of them); env steps/s = N·T / step time, compile time reported
     separately; ``rollout_share`` = rollout-only time / step time (the rest is the generation
     overhead: DE, sorting, crowding, metrics).
 (b) ``reference``: what a CPU user would otherwise write: MuJoCo C (``mujoco.batch.Batch``, the
@@ -45,7 +46,8 @@ import numpy as np
 import envs
 from mppn_jax.config import Config, resolve
 from mppn_jax.evolve import compiler_options, jitted_engine, replicated_sharding, uses_devices, versions
-from mppn_jax.rollout import env_problem
+from mppn_jax.policy import make_policy
+from mppn_jax.rollout import env_problem, make_rollout
 
 
 def numpy_mlp(params_flat, unravel, p):
@@ -74,10 +76,10 @@ class _Recorder:
         self.step_host, self.log = native.step_host, None
         native.step_host = self
 
-    def __call__(self, raw, ctrl):
+    def __call__(self, raw, ctrl, **kwargs):
         if self.log is not None:
             self.log.append((np.array(raw) if not self.log else None, np.array(ctrl)))
-        return self.step_host(raw, ctrl)
+        return self.step_host(raw, ctrl, **kwargs)
 
 
 def replay_limit(native, log) -> float:
@@ -128,8 +130,12 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
     out = {"env_steps_per_s": p * horizon / step_s, "compile_s": compile_s,
            "step_s": step_s, "rollout_s": rollout_s, "rollout_share": rollout_s / step_s}
     if recorder is not None:
+        # Logged from one device: a split rollout's devices would interleave their calls. The
+        # trajectories are the same (MuJoCo's batch is bit-identical at any batching).
+        policy = make_policy(env.observation_size, env.action_size, env.num_actions, (64, 64), "tanh")
+        whole = jax.jit(make_rollout(env, policy, horizon, shard=False))
         recorder.log = []
-        jax.block_until_ready(evaluate(jax.random.PRNGKey(0), state.population))
+        jax.block_until_ready(whole(jax.random.PRNGKey(0), state.population))
         log, recorder.log = recorder.log, None
         out["replay_limit_env_steps_per_s"] = replay_limit(env.native, log)
     return env, problem, state, out

@@ -11,6 +11,7 @@ discounted leaf value).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from typing import Any, Dict, Optional, Tuple
 
@@ -88,6 +89,12 @@ class Env:
 
     def step(self, state: State, action: jax.Array) -> State:
         raise NotImplementedError
+
+    def split_over(self, num_shards: int):
+        """A context in which ``reset``/``step`` are traced for one of ``num_shards`` parts of
+        the population that run at the same time (one per device); envs whose physics runs on
+        the host use it to share their threads. Default: nothing changes."""
+        return contextlib.nullcontext()
 
     # ---- derived metadata -------------------------------------------------------------
     @property

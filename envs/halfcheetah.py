@@ -100,5 +100,5 @@ class HalfCheetah(MujocoEnv):
 
 
 def make(**options) -> HalfCheetah:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return HalfCheetah(**options)

@@ -115,5 +115,5 @@ class Hopper(MujocoEnv):
 
 
 def make(**options) -> Hopper:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Hopper(**options)

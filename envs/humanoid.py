@@ -128,5 +128,5 @@ class Humanoid(MujocoEnv):
 
 
 def make(**options) -> Humanoid:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Humanoid(**options)

@@ -127,7 +127,12 @@ class MujocoEnv(Env):
     Args:
         solver_options: ``mjOption`` overrides (default: the env's throughput settings).
         backend: ``"mjx"`` or ``"mujoco"``.
-        nthread: MuJoCo C threads for ``backend="mujoco"`` (default: all cores).
+        nthread: MuJoCo C threads for ``backend="mujoco"`` (default: all cores), shared by the
+            devices a rollout is split over.
+        native_call: how ``backend="mujoco"`` calls MuJoCo C each control step: ``"ffi"`` (an
+            XLA FFI handler, built on first use with the system's C++ compiler; no Python in the
+            loop), ``"callback"`` (``jax.pure_callback``), or ``"auto"`` (default: the FFI where
+            it builds, else the callback with a warning). Results are bitwise the same.
     """
 
     xml: str = ""
@@ -141,9 +146,13 @@ class MujocoEnv(Env):
     rne_postconstraint = False
 
     def __init__(self, solver_options: Optional[Dict[str, Any]] = None, backend: str = "mjx",
-                 nthread: Optional[int] = None):
+                 nthread: Optional[int] = None, native_call: str = "auto"):
+        from envs.mujoco_native import CALLS
+
         if backend not in BACKENDS:
             raise ValueError(f"backend: got {backend!r}; allowed: {', '.join(BACKENDS)}")
+        if native_call not in CALLS:
+            raise ValueError(f"native_call: got {native_call!r}; allowed: {', '.join(CALLS)}")
         if nthread is not None and (isinstance(nthread, bool) or not isinstance(nthread, int) or nthread < 1):
             raise ValueError(f"nthread: got {nthread!r}; allowed: None (all cores) or an integer >= 1")
         opts = dict(self.default_solver_options if solver_options is None else solver_options)
@@ -155,12 +164,16 @@ class MujocoEnv(Env):
         self._mjx_step = unroll_small_ops(functools.partial(mjx.step, self.mjx_model))
         self._mjx_forward = unroll_small_ops(functools.partial(mjx.forward, self.mjx_model))
         self.native = None
-        self.shardable = backend == "mjx"  # the C backend threads inside one callback instead
         if backend == "mujoco":
             from envs.mujoco_native import NativeStepper
 
             model = load_model(self.xml, opts, rne_sensor=True) if self.rne_postconstraint else self.mj_model
-            self.native = NativeStepper(model, self.frame_skip, self.physics_fields, self.rne_postconstraint, nthread)
+            self.native = NativeStepper(model, self.frame_skip, self.physics_fields, self.rne_postconstraint, nthread,
+                                        native_call)
+        # Split over devices: MJX, and MuJoCo C through the FFI. Not the pure_callback fallback:
+        # two devices' callbacks at once can deadlock (each waits, inside Python, on an array
+        # whose readiness needs the other's XLA thread), seen on MP-Pusher at N = 256.
+        self.shardable = self.native is None or self.native.call == "ffi"
         self.action_size = int(self.mj_model.nu)
         rng = self.mj_model.actuator_ctrlrange.astype(np.float32)
         self.ctrl_low, self.ctrl_high = rng[:, 0], rng[:, 1]
@@ -196,6 +209,16 @@ class MujocoEnv(Env):
     def ctrl_from_action(self, action):
         a = jnp.clip(action, -1.0, 1.0)
         return jnp.clip(self.ctrl_low + 0.5 * (a + 1.0) * (self.ctrl_high - self.ctrl_low), self.ctrl_low, self.ctrl_high)
+
+    def split_over(self, num_shards: int):
+        """With ``backend="mujoco"``, each of ``num_shards`` devices steps its part of the
+        population on ``nthread // num_shards`` threads, so one core's XLA work (policy,
+        observations, terms) overlaps the other's physics."""
+        if self.native is None:
+            return super().split_over(num_shards)
+        from envs.mujoco_native import concurrent_calls
+
+        return concurrent_calls(num_shards)
 
     def physics(self, data) -> Physics:
         """The ``Physics`` view of ``State.data`` on either backend."""

@@ -146,5 +146,5 @@ class Pusher(MujocoEnv):
 
 
 def make(**options) -> Pusher:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Pusher(**options)

@@ -97,5 +97,5 @@ class Swimmer(MujocoEnv):
 
 
 def make(**options) -> Swimmer:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Swimmer(**options)

@@ -124,5 +124,5 @@ class Walker(MujocoEnv):
 
 
 def make(**options) -> Walker:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``."""
+    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Walker(**options)

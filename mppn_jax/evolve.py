@@ -82,9 +82,9 @@ def _cached_problem(config: Config) -> Problem:
 
 def uses_devices(problem: Problem) -> int:
     """Local devices a problem's generation step spans: all of them, except for problems whose
-    evaluation runs on the host (the ``mujoco`` backend's callback), which keep one device (a
-    replicated state would make the other devices wait at a collective for the whole rollout,
-    and XLA aborts waits longer than 40 s)."""
+    evaluation cannot be split (the ``mujoco`` backend's ``pure_callback`` fallback), which keep
+    one device (a replicated state would make the other devices wait at a collective for the
+    whole rollout, and XLA aborts waits longer than 40 s)."""
     return jax.local_device_count() if problem.info.get("shardable", True) else 1
 
 

@@ -63,7 +63,6 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         keys = jax.random.split(key, episodes_per_member)  # shared by every member
         flat_theta = jnp.repeat(params, episodes_per_member, axis=0)  # (P*E, D)
         flat_keys = jnp.tile(keys, (p, 1)) if keys.ndim == 2 else jnp.tile(keys, p)
-        # Envs whose physics runs on the host (MuJoCo C threads) keep one XLA device.
         sharding = population_sharding(p * episodes_per_member) if shard and getattr(env, "shardable", True) else None
         if sharding is None:
             f = jax.vmap(episode)(flat_theta, flat_keys)  # (P*E, M)
@@ -74,10 +73,11 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
             # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
             # every solver iteration, which synchronises them several times per physics step.
             # check_vma=False: MJX's lax.cond branches mix per-device and replicated values.
-            spec = jax.sharding.PartitionSpec("members")
+            spec = sharding.spec
             sharded = jax.shard_map(jax.vmap(episode), mesh=sharding.mesh, in_specs=(spec, spec),
                                     out_specs=spec, check_vma=False)
-            f = sharded(flat_theta, flat_keys)  # (P*E, M)
+            with env.split_over(sharding.mesh.size):  # shard_map traces its body here
+                f = sharded(flat_theta, flat_keys)  # (P*E, M)
         return jnp.mean(f.reshape(p, episodes_per_member, num_obj), axis=1)
 
     return evaluate

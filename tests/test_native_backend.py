@@ -120,6 +120,7 @@ def test_tiny_evolve_same_seed_same_result():
 @pytest.mark.parametrize("options, needle", [
     ({"backend": "warp"}, "backend: got 'warp'; allowed: mjx, mujoco"),
     ({"backend": "mujoco", "nthread": 0}, "nthread: got 0"),
+    ({"backend": "mujoco", "native_call": "ctypes"}, "native_call: got 'ctypes'; allowed: auto, ffi, callback"),
 ])
 def test_bad_backend_options_are_rejected_before_compiling(options, needle):
     with pytest.raises(ConfigError, match="config.env_options") as e:
@@ -170,3 +171,97 @@ def test_reset_normalises_quaternions_as_mujoco_does():
         mujoco.mj_normalizeQuat(m, expected)
         np.testing.assert_array_equal(qpos[j], expected)
     assert np.any(np.abs(np.linalg.norm(q[:, 3:7], axis=1) - 1) > 1e-3)  # the input was not unit
+
+
+# ---- the FFI handlers (envs/native_ffi.cc) --------------------------------------------------
+
+def _trajectory(env, n=5, t=8):
+    """Reset and ``t`` control steps of ``n`` members under jit(vmap), every State leaf."""
+    keys = jax.random.split(jax.random.PRNGKey(5), n)
+    actions = jnp.asarray(np.random.default_rng(6).uniform(-1, 1, (t, n, env.action_size)), jnp.float32)
+    s = jax.jit(jax.vmap(env.reset))(keys)
+    step = jax.jit(jax.vmap(env.step))
+    out = [s]
+    for k in range(t):
+        s = step(s, actions[k])
+        out.append(s)
+    return [np.asarray(x) for s in out for x in jax.tree.leaves(s)]
+
+
+@pytest.mark.parametrize("name", ["mp_halfcheetah", "mp_humanoid"])  # contacts; cfrc_ext + quaternions
+def test_ffi_handlers_equal_the_batch_callback_bitwise(name):
+    """The C++ handlers against ``mujoco.batch.Batch`` behind ``pure_callback`` (itself checked
+    against a persistent ``MjData`` above): every state leaf, reset and steps, bit for bit."""
+    ffi = envs.make(name, backend="mujoco", nthread=2, native_call="ffi")
+    callback = envs.make(name, backend="mujoco", nthread=2, native_call="callback")
+    assert ffi.native.call == "ffi" and callback.native.call == "callback"
+    a, b = _trajectory(ffi), _trajectory(callback)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_split_devices_share_the_threads(env):
+    """Traced for one of two devices (the rollout's shard_map), a step asks MuJoCo for half of
+    ``nthread``; traced alone, for all of it."""
+    def threads(split):
+        s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+        with env.split_over(split):
+            jaxpr = jax.make_jaxpr(jax.vmap(env.step))(s, jnp.zeros((4, env.action_size)))
+        (eqn,) = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "ffi_call"]
+        return dict(eqn.params["attributes"])["nthread"]
+
+    assert env.native.call == "ffi" and env.shardable
+    assert threads(1) == 2 and threads(2) == 1
+
+
+def test_without_a_compiler_auto_falls_back_to_the_callback(monkeypatch):
+    from envs import native_build
+
+    def fail():
+        raise native_build.NativeBuildError("no C++ compiler found")
+
+    monkeypatch.setattr(native_build, "load", fail)
+    with pytest.warns(RuntimeWarning, match="pure_callback"):
+        env = envs.make(ENV, backend="mujoco", nthread=2)
+    # Two devices' callbacks at once can deadlock, so the fallback keeps one device.
+    assert env.native.call == "callback" and not env.shardable
+    with pytest.raises(native_build.NativeBuildError, match="no C\\+\\+ compiler"):
+        envs.make(ENV, backend="mujoco", native_call="ffi")
+
+
+@pytest.mark.parametrize("call", ["ffi", "callback"])
+def test_a_member_mujoco_raises_in_keeps_its_rows_and_gets_nan(call):
+    """A model whose arena holds a free fall but not a contact: the member on the floor fails
+    (MuJoCo raises "mj_stackAlloc: out of memory"), the one in the air runs on. The run must not
+    crash: the failed member keeps its rows and returns NaN fields, the other is untouched
+    (oracle: the same member stepped alone by a persistent ``MjData``)."""
+    from envs.mujoco_base import brax_asset
+    from envs.mujoco_native import NativeStepper
+
+    spec = mujoco.MjSpec.from_file(brax_asset("half_cheetah.xml"))
+    spec.memory = 16000
+    model = spec.compile()
+    stepper = NativeStepper(model, 5, ("qpos", "xpos"), nthread=1, call=call)
+    assert stepper.call == call
+    qpos = np.tile(model.qpos0, (2, 1)).astype(np.float32)
+    qpos[0, 1] = 10.0  # member 0 high in the air, member 1 at rest on the floor
+    data = jax.jit(jax.vmap(stepper.reset))(jnp.asarray(qpos), jnp.zeros((2, model.nv), jnp.float32))
+    step = jax.jit(jax.vmap(stepper.step))
+    ctrl = jnp.full((2, model.nu), 0.5, jnp.float32)
+    failed_at = None
+    for t in range(5):
+        new = step(data, ctrl)
+        if failed_at is None and np.isnan(np.asarray(new.physics.qpos[1])).any():
+            failed_at = t
+            np.testing.assert_array_equal(np.asarray(new.raw[1]), np.asarray(data.raw[1]))
+            assert np.isnan(np.asarray(new.physics.xpos[1])).all()
+        data = new
+    assert failed_at is not None
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos[0]
+    mujoco.mj_forward(model, d)
+    for _ in range(5):
+        d.ctrl[:] = 0.5
+        mujoco.mj_step(model, d, 5)
+    np.testing.assert_array_equal(np.asarray(data.physics.qpos[0]), d.qpos.astype(np.float32))

@@ -64,10 +64,11 @@ print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.toli
 """
 
 
-def test_mujoco_backend_keeps_one_device_and_identical_results():
-    """The host-stepped backend runs on one XLA device even when there are several (its
-    threads parallelise inside the callback); results do not depend on the device count."""
+def test_mujoco_backend_splits_over_devices_with_identical_results():
+    """Through the FFI, the host-stepped backend is split over the devices like MJX (each steps
+    its members on its share of the threads); MuJoCo's batch is bit-identical at any batching
+    and thread count, so results do not depend on the device count."""
     one, two = _run(1, NATIVE), _run(2, NATIVE)
-    assert two["devices"] == 2 and two["shardable"] is False
+    assert two["devices"] == 2 and two["shardable"] is True
     for k in ("fitness", "population"):
         np.testing.assert_array_equal(np.array(one[k]), np.array(two[k]), err_msg=k)
