@@ -69,8 +69,8 @@ def numpy_policy(ws, bs, obs):
 
 
 class _Recorder:
-    """Wraps a ``NativeStepper.step_host`` (installed before anything is traced) to log one
-    evaluation's starting rows and per-step controls when ``log`` is a list."""
+    """Wraps a callback-path ``NativeStepper.step_host`` (installed before anything is traced)
+    to log one evaluation's starting rows and per-step controls when ``log`` is a list."""
 
     def __init__(self, native):
         self.step_host, self.log = native.step_host, None
@@ -99,7 +99,6 @@ def replay_limit(native, log) -> float:
 def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
     options = {"backend": backend} if backend == "mjx" else {"backend": backend, "nthread": threads}
     env = envs.make(name, **options)
-    recorder = _Recorder(env.native) if env.native is not None else None
     problem = env_problem(env, horizon=horizon)
     config = Config(env=name, env_options=options, population_size=p, horizon=horizon, generations=1, progress=False)
     static, knobs, eps = resolve(config, problem)
@@ -129,15 +128,18 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
     rollout_s = (time.perf_counter() - t0) / reps
     out = {"env_steps_per_s": p * horizon / step_s, "compile_s": compile_s,
            "step_s": step_s, "rollout_s": rollout_s, "rollout_share": rollout_s / step_s}
-    if recorder is not None:
-        # Logged from one device: a split rollout's devices would interleave their calls. The
-        # trajectories are the same (MuJoCo's batch is bit-identical at any batching).
+    if env.native is not None:
+        # Logged through the callback path (bitwise the same trajectories as the FFI's) on one
+        # device, since a split rollout's devices would interleave their calls.
+        logged = envs.make(name, **{**options, "native_call": "callback"})
+        recorder = _Recorder(logged.native)
         policy = make_policy(env.observation_size, env.action_size, env.num_actions, (64, 64), "tanh")
-        whole = jax.jit(make_rollout(env, policy, horizon, shard=False))
+        whole = jax.jit(make_rollout(logged, policy, horizon, shard=False))
         recorder.log = []
-        jax.block_until_ready(whole(jax.random.PRNGKey(0), state.population))
+        # From the host: a replicated input would run this one-device rollout on both devices.
+        jax.block_until_ready(whole(jax.random.PRNGKey(0), np.asarray(state.population)))
         log, recorder.log = recorder.log, None
-        out["replay_limit_env_steps_per_s"] = replay_limit(env.native, log)
+        out["replay_limit_env_steps_per_s"] = replay_limit(logged.native, log)
     return env, problem, state, out
 
 
