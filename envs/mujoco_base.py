@@ -14,7 +14,7 @@ Solver settings: ``solver_options`` (per env, chosen for throughput on CPU) over
 ``<option>``; pass ``solver_options={}`` to an env's factory to get the XML defaults.
 
 Backends: ``backend="mjx"`` (default; XLA physics, the choice on GPU/TPU) or ``"mujoco"`` (MuJoCo
-C's batched simulation on ``nthread`` threads behind a ``jax.pure_callback``,
+C's batched simulation on ``nthread`` threads, called from XLA through an FFI handler,
 ``envs.mujoco_native``; the choice on CPU). Only the physics differs; observations and terms are
 the same code.
 """

@@ -249,8 +249,8 @@ class NativeStepper:
         if self.call == "ffi":
             return self._ffi("reset", qpos.astype(jnp.float32), qvel.astype(jnp.float32))
         raw, fields = jax.pure_callback(
-            functools.partial(self.reset_host, nthread=self._threads_per_call()), self._result_shapes(), qpos.astype(jnp.float32), qvel.astype(jnp.float32),
-            vmap_method="broadcast_all",
+            functools.partial(self.reset_host, nthread=self._threads_per_call()), self._result_shapes(),
+            qpos.astype(jnp.float32), qvel.astype(jnp.float32), vmap_method="broadcast_all",
         )
         return self._wrap(raw, fields)
 
@@ -258,8 +258,8 @@ class NativeStepper:
         if self.call == "ffi":
             return self._ffi("step", data.raw, ctrl.astype(jnp.float32))
         raw, fields = jax.pure_callback(
-            functools.partial(self.step_host, nthread=self._threads_per_call()), self._result_shapes(), data.raw, ctrl.astype(jnp.float32),
-            vmap_method="broadcast_all",
+            functools.partial(self.step_host, nthread=self._threads_per_call()), self._result_shapes(),
+            data.raw, ctrl.astype(jnp.float32), vmap_method="broadcast_all",
         )
         return self._wrap(raw, fields)
 

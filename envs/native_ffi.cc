@@ -104,6 +104,10 @@ class Lease {
   }
   ~Lease() {
     if (!batch_.b) return;
+    if (!error_.empty()) {  // a half-made batch must not be handed to a later call
+      mjb_deleteBatch(batch_.b);
+      return;
+    }
     std::lock_guard<std::mutex> lock(s_->mu);
     s_->free[key_].push_back(batch_);
   }
