@@ -213,11 +213,18 @@ def measure_reference(env, problem, params, p, horizon, nthread):
 
 def markdown_table(paths) -> str:
     """A README table from benchmark JSON files (``--table FILE ...``); files written before the
-    replay limit existed show "–" in its columns."""
+    replay limit existed show "–" in its columns; a line under it names each file's machine."""
     rows = ["| env | N | backend | devices | env steps/s | compile s | rollout share | MuJoCo C + numpy MLP "
             "| physics-only limit | replay limit | / reference | / limit | / replay limit |", "|" + "---|" * 13]
+    machines = []
     for path in paths:
-        for r in json.load(open(path))["records"]:
+        doc = json.load(open(path))
+        v = doc.get("versions", {})
+        machine = (f"{v.get('cpu', 'CPU model not recorded')}, {v.get('cpus')} cores, jax {v.get('jax')}, "
+                   f"mujoco {v.get('mujoco')}")
+        if machine not in machines:
+            machines.append(machine)
+        for r in doc["records"]:
             replay = r.get("replay_limit_env_steps_per_s")
             replay_cells = ("–", "–") if replay is None or r.get("ratio_to_replay_limit") is None else (f"{replay:,.0f}", f"{r['ratio_to_replay_limit']:.2f}")
             rows.append(
@@ -226,7 +233,7 @@ def markdown_table(paths) -> str:
                 f"| {r['limit_env_steps_per_s']:,.0f} | {replay_cells[0]} "
                 f"| {r['ratio_to_reference']:.2f} | {r['ratio_to_limit']:.2f} | {replay_cells[1]} |"
             )
-    return "\n".join(rows)
+    return "\n".join(rows + [""] + [f"Measured on: {m}." for m in machines])
 
 
 def main(argv=None):

@@ -226,8 +226,21 @@ def versions() -> Dict[str, str]:
         "backend": jax.default_backend(),
         "devices": str(jax.devices()),
         "machine": platform.machine(),
+        "cpu": _cpu_model(),
         "cpus": os.cpu_count(),
     }
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (benchmark figures differ by machine, not just by core count)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def _jsonable(x):
