@@ -3,7 +3,7 @@ backends against each other.
 
 The MJX rollout (float32, tuned solver settings) is compared with MuJoCo C (float64) stepping
 the *same* tuned model from the same initial state with the same actions for 20 control steps
-(``tests/mujoco_oracle.py``). The ``backend="mujoco"`` rollout (MuJoCo C behind a callback) must
+(``tests/mujoco_oracle.py``). The ``backend="mujoco"`` rollout (MuJoCo C called from XLA) must
 match that oracle to float32 rounding, and MJX within the stated MJX-vs-C tolerances.
 """
 
@@ -108,21 +108,25 @@ def test_backends_agree(rollout, native):
         assert not bad.any(), f"{env.name} {what}: columns {np.unique(np.nonzero(bad)[1]).tolist()} differ"
 
 
-def test_reset_noise_depends_on_key_only(rollout):
-    env = rollout[0]
+def test_reset_noise_depends_on_key_only(native):
+    """On ``backend="mujoco"``, whose reset compiles in a second: the noise and the observation
+    are the same code on both backends (MJX's reset is the C oracle's start in the tests above)."""
+    env = native[0]
     r = jax.jit(env.reset)
     a, b, c = r(jax.random.PRNGKey(3)), r(jax.random.PRNGKey(3)), r(jax.random.PRNGKey(4))
     np.testing.assert_array_equal(a.obs, b.obs)
     assert not np.array_equal(a.obs, c.obs)
 
 
-def test_tiny_evolve_on_halfcheetah():
+def test_tiny_evolve_on_mjx():
+    """Two generations of ``evolve`` on MJX physics, on MP-Swimmer: the smallest model, so the
+    least compilation (the ``mujoco`` backend's ``evolve`` is in ``tests/test_native_backend.py``)."""
     from mppn_jax import Config, evolve
 
-    r = evolve(Config(env="mp_halfcheetah", population_size=4, generations=2, horizon=10, hidden_sizes=(8,),
+    r = evolve(Config(env="mp_swimmer", population_size=4, generations=2, horizon=10, hidden_sizes=(8,),
                       archive_size=8, progress=False))
     assert r.fitness.shape == (4, 4) and np.all(np.isfinite(r.fitness))
     assert len(r.front_objectives) >= 1
-    # Every objective lies on its side of zero: speed >= 0, the three costs <= 0.
+    # Every objective lies on its side of zero: |v_x| >= 0, the three costs <= 0.
     assert np.all(r.fitness[:, 0] >= 0) and np.all(r.fitness[:, 1:] <= 0)
     assert r.history["mphv"].shape == (2,)

@@ -33,23 +33,33 @@ print(json.dumps({"devices": jax.local_device_count(), "fitness": f.tolist()}))
 """
 
 
-def _run(devices, script):
+def _run_on_one_and_two_devices(script):
+    """The script's last JSON line with 1 and with 2 devices; both processes run at once (most
+    of their time is single-threaded compilation)."""
     flags = os.environ.get("XLA_FLAGS", "")
-    env_vars = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={devices}".strip()}
-    out = subprocess.run([sys.executable, "-c", script], env=env_vars, capture_output=True, text=True, check=True,
-                         cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    procs = []
+    for devices in (1, 2):
+        env_vars = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={devices}".strip()}
+        procs.append(subprocess.Popen([sys.executable, "-c", script], env=env_vars, stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True,
+                                      cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    results = []
+    for p in procs:
+        out, err = p.communicate(timeout=1200)
+        assert p.returncode == 0, err[-3000:]
+        results.append(json.loads(out.strip().splitlines()[-1]))
+    return results
 
 
 def test_evolve_is_bitwise_identical_on_one_and_two_devices():
-    one, two = _run(1, EVOLVE), _run(2, EVOLVE)
+    one, two = _run_on_one_and_two_devices(EVOLVE)
     assert one["devices"] == 1 and two["devices"] == 2
     for k in ("fitness", "population", "mphv"):
         np.testing.assert_array_equal(np.array(one[k]), np.array(two[k]), err_msg=k)
 
 
 def test_mjx_rollout_agrees_on_one_and_two_devices():
-    one, two = _run(1, EVALUATE), _run(2, EVALUATE)
+    one, two = _run_on_one_and_two_devices(EVALUATE)
     assert one["devices"] == 1 and two["devices"] == 2
     np.testing.assert_allclose(np.array(one["fitness"]), np.array(two["fitness"]), rtol=1e-4, atol=1e-4)
 
@@ -68,7 +78,7 @@ def test_mujoco_backend_splits_over_devices_with_identical_results():
     """Through the FFI, the host-stepped backend is split over the devices like MJX (each steps
     its members on its share of the threads); MuJoCo's batch is bit-identical at any batching
     and thread count, so results do not depend on the device count."""
-    one, two = _run(1, NATIVE), _run(2, NATIVE)
+    one, two = _run_on_one_and_two_devices(NATIVE)
     assert two["devices"] == 2 and two["shardable"] is True
     for k in ("fitness", "population"):
         np.testing.assert_array_equal(np.array(one[k]), np.array(two[k]), err_msg=k)
