@@ -132,7 +132,8 @@ class MujocoEnv(Env):
         native_call: how ``backend="mujoco"`` calls MuJoCo C each control step: ``"ffi"`` (an
             XLA FFI handler, built on first use with the system's C++ compiler; no Python in the
             loop), ``"callback"`` (``jax.pure_callback``), or ``"auto"`` (default: the FFI where
-            it builds, else the callback with a warning). Results are bitwise the same.
+            it builds and jax runs on CPU, else the callback with a warning). Results are
+            bitwise the same.
     """
 
     xml: str = ""

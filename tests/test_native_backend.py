@@ -230,6 +230,19 @@ def test_without_a_compiler_auto_falls_back_to_the_callback(monkeypatch):
         envs.make(ENV, backend="mujoco", native_call="ffi")
 
 
+def test_off_cpu_auto_takes_the_callback_and_ffi_is_refused(monkeypatch):
+    """The handlers exist for XLA:CPU only: with a GPU default backend, "auto" must not emit a
+    custom call that no GPU handler serves, and "ffi" is refused at construction."""
+    from envs import mujoco_native
+
+    monkeypatch.setattr(mujoco_native.jax, "default_backend", lambda: "gpu")
+    with pytest.warns(RuntimeWarning, match="backend='mjx' is the choice on GPU"):
+        env = envs.make(ENV, backend="mujoco", nthread=2)
+    assert env.native.call == "callback" and not env.shardable
+    with pytest.raises(ValueError, match="native_call: 'ffi' needs jax's CPU backend.*allowed here: auto, callback"):
+        envs.make(ENV, backend="mujoco", native_call="ffi")
+
+
 @pytest.mark.parametrize("call", ["ffi", "callback"])
 def test_a_member_mujoco_raises_in_keeps_its_rows_and_gets_nan(call):
     """A model whose arena holds a free fall but not a contact: the member on the floor fails
