@@ -3,7 +3,8 @@
 The handlers are compiled on first use with the system's C++ compiler (``$CXX``, else ``c++``
 or ``g++``) against the installed jaxlib's FFI headers and the installed mujoco's headers and
 library, and cached per (source, jaxlib, mujoco, compiler) under ``$MPPN_JAX_CACHE`` (default
-``$XDG_CACHE_HOME/mppn_jax`` or ``~/.cache/mppn_jax``). The library is written to a temporary
+``$XDG_CACHE_HOME/mppn_jax`` or ``~/.cache/mppn_jax``; where that cannot be written, a
+per-user folder in the system's temporary directory). The library is written to a temporary
 name and renamed, so concurrent processes never load a half-written file. Where no compiler or
 build works, ``load()`` raises ``NativeBuildError`` and the backend falls back to
 ``jax.pure_callback`` (``native_call="auto"``).
@@ -59,16 +60,33 @@ def cache_dir() -> str:
     return base
 
 
+def _writable(path: str) -> bool:
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK)
+
+
 def _build(cxx: str) -> str:
     library = _mujoco_library()
     source = open(SOURCE, "rb").read()
     tag = hashlib.sha256(b"\0".join([source, jaxlib.__version__.encode(), mujoco.__version__.encode(),
                                      cxx.encode(), library.encode()])).hexdigest()[:16]
+    name = f"native_ffi-{tag}.so"
     out_dir = cache_dir()
-    target = os.path.join(out_dir, f"native_ffi-{tag}.so")
+    if os.path.exists(os.path.join(out_dir, name)):  # a read-only cache may hold a built library
+        return os.path.join(out_dir, name)
+    if not _writable(out_dir):
+        # A read-only home directory should cost a rebuild per machine, not the fast path.
+        fallback = os.path.join(tempfile.gettempdir(), f"mppn_jax-{getattr(os, 'getuid', lambda: 'user')()}")
+        if not _writable(fallback):
+            raise NativeBuildError(f"no writable cache directory for the FFI handlers ({out_dir} or {fallback}); "
+                                   f"set MPPN_JAX_CACHE")
+        out_dir = fallback
+    target = os.path.join(out_dir, name)
     if os.path.exists(target):
         return target
-    os.makedirs(out_dir, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".native_ffi-", suffix=".so", dir=out_dir)
     os.close(fd)
     libdir = os.path.dirname(library)

@@ -7,6 +7,8 @@ Agreement with MJX and with the per-env C oracle is in ``tests/test_mujoco_envs.
 
 from __future__ import annotations
 
+import os
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -278,3 +280,24 @@ def test_a_member_mujoco_raises_in_keeps_its_rows_and_gets_nan(call):
         d.ctrl[:] = 0.5
         mujoco.mj_step(model, d, 5)
     np.testing.assert_array_equal(np.asarray(data.physics.qpos[0]), d.qpos.astype(np.float32))
+
+
+def test_an_unwritable_cache_builds_in_the_temporary_directory(tmp_path, monkeypatch):
+    """A cache folder that cannot be made (here: below a plain file, which fails even as root)
+    must not cost the fast path: the handlers build, load and register from a per-user folder in
+    the temporary directory."""
+    import ctypes
+
+    from envs import native_build
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("MPPN_JAX_CACHE", str(blocker / "cache"))
+    monkeypatch.setattr(native_build.tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    path = native_build._build(native_build._compiler())
+    assert os.path.dirname(os.path.dirname(path)) == str(tmp_path / "tmp") and os.path.exists(path)
+    assert hasattr(ctypes.CDLL(path), "MppnNativeStep")
+    # Built once: the second call finds it.
+    mtime = os.path.getmtime(path)
+    assert native_build._build(native_build._compiler()) == path and os.path.getmtime(path) == mtime
