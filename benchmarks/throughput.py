@@ -46,8 +46,7 @@ import numpy as np
 import envs
 from mppn_jax.config import Config, resolve
 from mppn_jax.evolve import compiler_options, jitted_engine, replicated_sharding, uses_devices, versions
-from mppn_jax.policy import make_policy
-from mppn_jax.rollout import env_problem, make_rollout
+from mppn_jax.rollout import env_problem
 
 
 def numpy_mlp(params_flat, unravel, p):
@@ -131,10 +130,10 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
     if env.native is not None:
         # Logged through the callback path (bitwise the same trajectories as the FFI's) on one
         # device, since a split rollout's devices would interleave their calls.
+        # The callback path is not shardable, so this problem's evaluation runs unsplit.
         logged = envs.make(name, **{**options, "native_call": "callback"})
         recorder = _Recorder(logged.native)
-        policy = make_policy(env.observation_size, env.action_size, env.num_actions, (64, 64), "tanh")
-        whole = jax.jit(make_rollout(logged, policy, horizon, shard=False))
+        whole = jax.jit(env_problem(logged, horizon=horizon).evaluate)
         recorder.log = []
         # From the host: a replicated input would run this one-device rollout on both devices.
         jax.block_until_ready(whole(jax.random.PRNGKey(0), np.asarray(state.population)))

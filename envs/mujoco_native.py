@@ -150,22 +150,23 @@ class NativeStepper:
         self._free: Dict[Tuple[int, int], List[Tuple[mjbatch.Batch, Tuple[np.ndarray, ...]]]] = {}
         self._lock = threading.Lock()
         self.call, self._ffi_id = "callback", None
+        if call != "callback":
+            self._register_ffi(call)
+
+    def _register_ffi(self, call: str) -> None:
+        """Use the FFI handlers where they can serve (``call="ffi"`` insists, ``"auto"`` warns
+        and keeps the callback)."""
+        from envs import native_build
+
         platform = jax.default_backend()
-        if call != "callback" and platform != "cpu":
-            # The handlers are registered for XLA:CPU only; elsewhere the step must reach the
-            # host through a callback.
+        if platform != "cpu":  # the handlers are registered for XLA:CPU only
             if call == "ffi":
                 raise ValueError(f"native_call: 'ffi' needs jax's CPU backend, but the default backend is "
                                  f"{platform!r}; allowed here: auto, callback")
             warnings.warn(f"backend='mujoco' with jax's default backend {platform!r}: each control step goes "
                           f"through jax.pure_callback (a host round trip); backend='mjx' is the choice on "
-                          f"GPU/TPU", RuntimeWarning, stacklevel=3)
-        elif call != "callback":
-            self._register_ffi(call)
-
-    def _register_ffi(self, call: str) -> None:
-        from envs import native_build
-
+                          f"GPU/TPU", RuntimeWarning, stacklevel=4)
+            return
         try:
             lib = native_build.load()
         except native_build.NativeBuildError as e:

@@ -75,10 +75,9 @@ def _build(cxx: str) -> str:
                                      cxx.encode(), library.encode()])).hexdigest()[:16]
     name = f"native_ffi-{tag}.so"
     out_dir = cache_dir()
-    if os.path.exists(os.path.join(out_dir, name)):  # a read-only cache may hold a built library
-        return os.path.join(out_dir, name)
-    if not _writable(out_dir):
-        # A read-only home directory should cost a rebuild per machine, not the fast path.
+    # A read-only cache may still hold a built library; otherwise an unwritable one costs a
+    # build in the temporary directory, not the fast path.
+    if not os.path.exists(os.path.join(out_dir, name)) and not _writable(out_dir):
         fallback = os.path.join(tempfile.gettempdir(), f"mppn_jax-{getattr(os, 'getuid', lambda: 'user')()}")
         if not _writable(fallback):
             raise NativeBuildError(f"no writable cache directory for the FFI handlers ({out_dir} or {fallback}); "
