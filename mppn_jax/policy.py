@@ -1,8 +1,11 @@
-"""Deterministic MLP policies over a flat parameter vector (SPEC §5: a solution is θ).
+"""Deterministic policies over a flat parameter vector (SPEC §5: a solution is θ).
 
-The policy is a flax ``nn.Module``; DE works on ``ravel_pytree`` of its parameters, so a member
-of the population is one row ``(D,)``. Continuous envs get ``tanh`` outputs in [-1, 1] (the env
-clips/maps them to its actuator range); discrete envs take the argmax of the logits.
+Two kinds: ``"mlp"`` (hidden layers of ``hidden_sizes``, the paper-fidelity default) and
+``"linear"`` (one affine layer, the ARS policy class of Mania et al. 2018). The policy is a flax
+``nn.Module``; variation works on ``ravel_pytree`` of its parameters, so a member of the
+population is one row ``(D,)``. Continuous envs get ``tanh`` outputs in [-1, 1] (the env maps
+them to its actuator range), for both kinds: a linear policy is an affine map squashed into the
+action box. Discrete envs take the argmax of the logits.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 ACTIVATIONS = {"tanh": jnp.tanh, "relu": jax.nn.relu, "elu": jax.nn.elu, "gelu": jax.nn.gelu}
+POLICIES = ("mlp", "linear")
 
 
 class MLP(nn.Module):
@@ -61,21 +65,26 @@ def make_policy(
     num_actions: int | None,
     hidden_sizes: Tuple[int, ...] = (64, 64),
     activation: str = "tanh",
+    kind: str = "mlp",
 ) -> Policy:
-    """Build an MLP policy for an env's sizes.
+    """Build a policy for an env's sizes.
 
     Args:
         observation_size: input size.
         action_size: continuous action dimensions (ignored when discrete).
         num_actions: number of discrete actions, or ``None`` for continuous control.
-        hidden_sizes: hidden layer widths.
-        activation: one of ``ACTIVATIONS``.
+        hidden_sizes: hidden layer widths (``"mlp"`` only).
+        activation: one of ``ACTIVATIONS`` (``"mlp"`` only).
+        kind: ``"mlp"`` or ``"linear"`` (no hidden layer).
 
     Returns:
         A ``Policy``.
     """
+    if kind not in POLICIES:
+        raise ValueError(f"policy: got {kind!r}; allowed: {' | '.join(POLICIES)}")
     discrete = num_actions is not None
-    module = MLP(tuple(hidden_sizes), num_actions if discrete else action_size, activation)
+    hidden = tuple(hidden_sizes) if kind == "mlp" else ()
+    module = MLP(hidden, num_actions if discrete else action_size, activation)
     dummy = jnp.zeros((observation_size,), jnp.float32)
     template = jax.eval_shape(module.init, jax.random.key(0), dummy)
     flat_template, unravel = ravel_pytree(

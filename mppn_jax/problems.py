@@ -33,6 +33,10 @@ class Problem:
         report_raw_units: report HV in raw units (normalised HV × Π(high − low)).
         true_front: optional known Pareto front ``(P*, M)`` in raw units.
         info: free-form metadata written to results.
+        evaluate_normalised: optional ``(key, params (P, D), norm) -> ((P, M), stats)``, the
+            evaluation with observation normalisation (SPEC §5; ``mppn_jax.rollout``); ``None``
+            for problems without observations.
+        observation_size: size of the policies' input (0 without observations).
     """
 
     name: str
@@ -51,6 +55,8 @@ class Problem:
     # Extra FLOPs XLA's cost analysis misses for evaluating P members: it counts a scan body
     # once, so rollouts report (T - 1) x the step's FLOPs through this (host function).
     uncounted_flops: Optional[Callable[[int], float]] = None
+    evaluate_normalised: Optional[Callable] = None
+    observation_size: int = 0
 
     @property
     def num_objectives(self) -> int:

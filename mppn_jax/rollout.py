@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mppn_jax import obs_norm as obs_norm_lib
 from mppn_jax.policy import Policy, make_policy
 from mppn_jax.problems import Problem
 
@@ -27,8 +28,9 @@ def population_sharding(num_members: int):
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("members"))
 
 
-def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1, shard: bool = True):
-    """Build ``evaluate(key, params (P, D)) -> (P, M)`` for ``env`` and ``policy``.
+def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1, shard: bool = True,
+                 obs_norm: bool = False):
+    """Build the population's evaluation for ``env`` and ``policy``.
 
     Args:
         env: an ``envs.Env``.
@@ -36,51 +38,81 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         horizon: T, control steps per episode (static).
         episodes_per_member: E reset draws averaged per member (static).
         shard: split members over all local devices when there are several.
+        obs_norm: build the normalised form (SPEC §5) instead of the plain one.
+
+    Returns:
+        ``evaluate(key, params (P, D)) -> (P, M)``, or with ``obs_norm``
+        ``evaluate(key, params (P, D), norm) -> ((P, M), stats)``: ``norm`` is a
+        ``Normaliser`` with leading axis P (each member's ``(μ, σ)``), and ``stats`` the
+        ``ObsStats`` of the observations each member's policy saw (leading axis P).
     """
     num_obj = env.num_objectives
     mean = env.aggregation == "mean"
+    obs_size = env.observation_size
 
-    def episode(theta, key):
+    def episode(theta, key, norm=None):
         state = env.reset(key)
         # Unflatten θ once per episode: inside the step the slicing costs as much as the MLP.
         params = policy.prepare(theta)
 
         def body(carry, _):
-            state, total, count = carry
+            state, total, count, stats = carry
             alive = 1.0 - state.done
-            action = policy.apply_prepared(params, state.obs)
+            obs = state.obs
+            if norm is not None:
+                stats = obs_norm_lib.observe(stats, obs, alive)
+                obs = obs_norm_lib.apply(norm, obs)
+            action = policy.apply_prepared(params, obs)
             state = env.step(state, action)
-            total = total + alive * state.reward
+            # where, not alive * reward: a NaN after termination must not reach the sum.
+            total = total + jnp.where(alive > 0, state.reward, 0.0)
             count = count + alive
-            return (state, total, count), None
+            return (state, total, count, stats), None
 
-        init = (state, jnp.zeros((num_obj,), jnp.float32), jnp.float32(0.0))
-        (_, total, count), _ = jax.lax.scan(body, init, None, length=horizon)
-        return total / jnp.maximum(count, 1.0) if mean else total
+        stats0 = obs_norm_lib.empty(obs_size) if norm is not None else ()
+        init = (state, jnp.zeros((num_obj,), jnp.float32), jnp.float32(0.0), stats0)
+        (_, total, count, stats), _ = jax.lax.scan(body, init, None, length=horizon)
+        f = total / jnp.maximum(count, 1.0) if mean else total
+        return f if norm is None else (f, stats)
 
-    def evaluate(key, params):
+    def run(fn, p, *args):
+        sharding = population_sharding(p * episodes_per_member) if shard and getattr(env, "shardable", True) else None
+        if sharding is None:
+            return jax.vmap(fn)(*args)
+        # Split the members over all local devices (on CPU: one per core with
+        # --xla_force_host_platform_device_count); each member's rollout is independent.
+        # shard_map, not a sharding constraint on one global vmap: a batched while_loop
+        # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
+        # every solver iteration, which synchronises them several times per physics step.
+        # check_vma=False: MJX's lax.cond branches mix per-device and replicated values.
+        spec = sharding.spec
+        sharded = jax.shard_map(jax.vmap(fn), mesh=sharding.mesh, in_specs=(spec,) * len(args),
+                                out_specs=spec, check_vma=False)
+        with env.split_over(sharding.mesh.size):  # shard_map traces its body here
+            return sharded(*args)
+
+    def flat(key, params):
         p = params.shape[0]
         keys = jax.random.split(key, episodes_per_member)  # shared by every member
         flat_theta = jnp.repeat(params, episodes_per_member, axis=0)  # (P*E, D)
         flat_keys = jnp.tile(keys, (p, 1)) if keys.ndim == 2 else jnp.tile(keys, p)
-        sharding = population_sharding(p * episodes_per_member) if shard and getattr(env, "shardable", True) else None
-        if sharding is None:
-            f = jax.vmap(episode)(flat_theta, flat_keys)  # (P*E, M)
-        else:
-            # Split the members over all local devices (on CPU: one per core with
-            # --xla_force_host_platform_device_count); each member's rollout is independent.
-            # shard_map, not a sharding constraint on one global vmap: a batched while_loop
-            # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
-            # every solver iteration, which synchronises them several times per physics step.
-            # check_vma=False: MJX's lax.cond branches mix per-device and replicated values.
-            spec = sharding.spec
-            sharded = jax.shard_map(jax.vmap(episode), mesh=sharding.mesh, in_specs=(spec, spec),
-                                    out_specs=spec, check_vma=False)
-            with env.split_over(sharding.mesh.size):  # shard_map traces its body here
-                f = sharded(flat_theta, flat_keys)  # (P*E, M)
+        return p, flat_theta, flat_keys
+
+    def evaluate(key, params):
+        p, flat_theta, flat_keys = flat(key, params)
+        f = run(episode, p, flat_theta, flat_keys)  # (P*E, M)
         return jnp.mean(f.reshape(p, episodes_per_member, num_obj), axis=1)
 
-    return evaluate
+    def evaluate_normalised(key, params, norm):
+        p, flat_theta, flat_keys = flat(key, params)
+        flat_norm = jax.tree_util.tree_map(lambda x: jnp.repeat(x, episodes_per_member, axis=0), norm)
+        f, stats = run(episode, p, flat_theta, flat_keys, flat_norm)  # (P*E, M), rows of stats
+        per_member = jax.tree_util.tree_map(lambda x: x.reshape((p, episodes_per_member) + x.shape[1:]), stats)
+        ones = jnp.ones((episodes_per_member,), bool)
+        stats = jax.vmap(lambda s: obs_norm_lib.merge_rows(s, ones))(per_member)
+        return jnp.mean(f.reshape(p, episodes_per_member, num_obj), axis=1), stats
+
+    return evaluate_normalised if obs_norm else evaluate
 
 
 def env_problem(
@@ -90,8 +122,9 @@ def env_problem(
     hidden_sizes=(64, 64),
     activation: str = "tanh",
     init_scale: float = 1.0,
+    policy: str = "mlp",
 ) -> Problem:
-    """An env + MLP policy as a ``Problem``.
+    """An env + policy as a ``Problem``.
 
     Args:
         env: an ``envs.Env``.
@@ -99,21 +132,23 @@ def env_problem(
         episodes_per_member: E.
         hidden_sizes, activation: MLP architecture.
         init_scale: multiplier on the Glorot-normal initial parameters.
+        policy: ``"mlp"`` or ``"linear"``.
     """
     horizon = int(horizon or env.default_horizon)
-    policy = make_policy(env.observation_size, env.action_size, env.num_actions, hidden_sizes, activation)
-    evaluate = make_rollout(env, policy, horizon, episodes_per_member)
+    pol = make_policy(env.observation_size, env.action_size, env.num_actions, hidden_sizes, activation, policy)
+    evaluate = make_rollout(env, pol, horizon, episodes_per_member)
+    evaluate_normalised = make_rollout(env, pol, horizon, episodes_per_member, obs_norm=True)
 
     def init(key, n):
-        return init_scale * jax.vmap(policy.init)(jax.random.split(key, n))
+        return init_scale * jax.vmap(pol.init)(jax.random.split(key, n))
 
     def uncounted_flops(p: int) -> float:
         from mppn_jax.metrics import compiled_flops
 
         def one_step(theta, state):
-            return env.step(state, policy.apply(theta, state.obs))
+            return env.step(state, pol.apply(theta, state.obs))
 
-        theta = jnp.zeros((p * episodes_per_member, policy.num_params), jnp.float32)
+        theta = jnp.zeros((p * episodes_per_member, pol.num_params), jnp.float32)
         states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), p * episodes_per_member))
         body = compiled_flops(jax.jit(jax.vmap(one_step)).lower(theta, states).compile()) or 0.0
         return (horizon - 1) * body
@@ -121,8 +156,10 @@ def env_problem(
     front = env.pareto_front()
     return Problem(
         name=env.name,
-        num_params=policy.num_params,
+        num_params=pol.num_params,
         evaluate=evaluate,
+        evaluate_normalised=evaluate_normalised,
+        observation_size=env.observation_size,
         init=init,
         objective_names=env.objective_names,
         partition=env.partition,
@@ -131,7 +168,7 @@ def env_problem(
         party_names=tuple(env.party_names),
         report_raw_units=env.report_raw_units,
         true_front=None if front is None else jax.device_get(front),
-        info={"horizon": horizon, "episodes_per_member": episodes_per_member,
+        info={"horizon": horizon, "episodes_per_member": episodes_per_member, "policy": policy,
               "shardable": bool(getattr(env, "shardable", True))},
         uncounted_flops=uncounted_flops,
     )
