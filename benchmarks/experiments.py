@@ -32,15 +32,32 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mppn_jax import Config, evolve  # noqa: E402
-from mppn_jax.checkpoint import atomic_write_json  # noqa: E402
+from mppn_jax.checkpoint import atomic_savez, atomic_write_json  # noqa: E402
 from mppn_jax.evolve import versions  # noqa: E402
 
 # Budget presets: population N, generations G, horizon T (None = the env's own, e.g. FTN depth).
 PRESETS = {
     "smoke": {"population_size": 8, "generations": 3, "horizon": 20},
     "short": {"population_size": 32, "generations": 30, "horizon": 200},
+    # The variation sweep's budget: 51 population evaluations of N = 64 at T = 1000 (3.26 M env
+    # steps), the budget of the side-by-side comparison in issue 13.
+    "sweep": {"population_size": 64, "generations": 50, "horizon": 1000},
     # The paper does not state its budget; this is our largest preset (FTN table: N=64, G=300).
     "paper": {"population_size": 64, "generations": 300, "horizon": 1000},
+}
+# Policy / variation settings (Config fields); "recommended" = each env family's defaults.
+SETTINGS = {
+    "recommended": {},
+    "paper": {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.5, "CR": 0.9},
+    # The variation sweep (docs/results.md, "Choosing the defaults"); each with obs_norm.
+    "mlp_de": {"policy": "mlp", "obs_norm": True, "variation": "de", "F": 0.5, "CR": 0.9},
+    "mlp_de_f03_cr01": {"policy": "mlp", "obs_norm": True, "variation": "de", "F": 0.3, "CR": 0.1},
+    "mlp_sbx": {"policy": "mlp", "obs_norm": True, "variation": "sbx"},
+    "mlp_gauss002": {"policy": "mlp", "obs_norm": True, "variation": "gaussian", "sigma": 0.02},
+    "linear_de_f03_cr01": {"policy": "linear", "obs_norm": True, "variation": "de", "F": 0.3, "CR": 0.1},
+    "linear_gauss002": {"policy": "linear", "obs_norm": True, "variation": "gaussian", "sigma": 0.02},
+    "linear_gauss005": {"policy": "linear", "obs_norm": True, "variation": "gaussian", "sigma": 0.05},
+    "linear_sbx": {"policy": "linear", "obs_norm": True, "variation": "sbx"},
 }
 DEFAULT_ENVS = ("mp_cargorobot", "mp_ftn5", "mp_ftn6", "mp_ftn7", "mp_halfcheetah", "mp_swimmer")
 
@@ -56,56 +73,83 @@ def env_config(name: str, backend: str):
     return name, {}
 
 
-def cell_config(env_name, algorithm, seed, preset, backend, epsilon_init) -> Config:
+def cell_config(env_name, algorithm, seed, preset, backend, epsilon_init, setting="recommended") -> Config:
     env, options = env_config(env_name, backend)
     budget = dict(PRESETS[preset])
     if env in ("mp_ftn", "mp_cargorobot"):
         budget["horizon"] = None  # their episodes have a natural length
     return Config(env=env, env_options=options, algorithm=algorithm, seed=seed, progress=False,
-                  epsilon_init=tuple(epsilon_init) if epsilon_init else 0.5, **budget)
+                  epsilon_init=tuple(epsilon_init) if epsilon_init else 0.5, **budget, **SETTINGS[setting])
 
 
-def run_cell(config: Config, env_name: str) -> dict:
+def cell_name(env_name: str, algorithm: str, seed: int, setting: str = "recommended") -> str:
+    tag = "" if setting == "recommended" else f"__{setting}"
+    return f"{env_name}__{algorithm}{tag}__s{seed}"
+
+
+def run_cell(config: Config, env_name: str, params_path: str | None = None) -> dict:
+    """Run one cell; with ``params_path`` also write the front's policies there (npz)."""
     t0 = time.perf_counter()
     r = evolve(config)
-    f, h = r.final, r.history
+    f, h, c = r.final, r.history, r.config
     true = f.get("true_front")
+    front = np.asarray(r.front_objectives)
+    episodes = (f["generations"] + 1) * c.population_size * c.episodes_per_member
+    if params_path:
+        extra = {} if r.front_norm is None else {"obs_mean": r.front_norm["mean"], "obs_std": r.front_norm["std"]}
+        atomic_savez(params_path, params=r.front_params, objectives=r.front_objectives,
+                     consensus_indices=r.consensus_indices, **extra)
     return {
         "env": env_name, "algorithm": config.algorithm, "seed": config.seed,
-        "config": config.to_dict(),
+        "config": c.to_dict(),
         "objective_names": list(r.problem.objective_names),
         "party_names": list(r.problem.party_names),
         "partition": [list(p) for p in r.problem.partition],
+        "low": np.asarray(r.problem.low).tolist(), "high": np.asarray(r.problem.high).tolist(),
         "mphv": float(f["mphv"]), "mpsp": float(f["mpsp"]), "hv": np.asarray(f["hv"]).tolist(),
         "jain": float(f["jain"]), "front_size": int(f["front_size"]),
-        "epsilon": np.asarray(f["epsilon"]).tolist(),
+        "consensus_size": int(f["consensus_size"]), "consensus_mphv": float(f["consensus_mphv"]),
+        "consensus_indices": np.asarray(r.consensus_indices).tolist(),
+        "epsilon": np.asarray(f["epsilon"]).tolist(), "joint_size": f["joint_size"],
         "true_front_mphv": None if true is None else true["mphv"],
         "front_fraction": f.get("mphv_fraction_of_true"),
+        "consensus_fraction": f.get("consensus_mphv_fraction_of_true"),
         "archive_fraction": f.get("archive_mphv_fraction_of_true"),
+        "front_min": front.min(0).tolist() if len(front) else None,
+        "front_max": front.max(0).tolist() if len(front) else None,
+        "env_steps": int(episodes * r.problem.info.get("horizon", 0)) or None,
         "flops_per_run": r.flops["run"],
         "compile_s": r.timing["compile_s"], "run_s": r.timing["run_s"], "wall_s": time.perf_counter() - t0,
-        "history": {k: np.asarray(h[k]).tolist() for k in ("mphv", "mpsp", "epsilon", "jain") if k in h},
+        "history": {k: np.asarray(h[k]).tolist() for k in ("mphv", "mpsp", "epsilon", "jain", "consensus_mphv",
+                                                           "consensus_size", "front_size", "joint_size") if k in h},
         "fitness": np.asarray(r.fitness).tolist(), "valid": np.asarray(r.valid).tolist(),
-        "front_objectives": np.asarray(r.front_objectives).tolist(),
+        "front_objectives": front.tolist(),
         "versions": versions(),
     }
 
 
 def cmd_run(args) -> None:
     os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
+    for name, text in args.setting_json or []:
+        SETTINGS[name] = json.loads(text)
+    unknown = [s for s in args.settings if s not in SETTINGS]
+    if unknown:
+        raise SystemExit(f"--settings: unknown {unknown}; allowed: {sorted(SETTINGS)} (or define one with --setting-json)")
     for env_name in args.envs:
-        for alg in args.algorithms:
-            for seed in args.seeds:
-                path = os.path.join(args.out, "cells", f"{env_name}__{alg}__s{seed}.json")
-                if os.path.exists(path):
-                    print(f"skip {path} (done)", flush=True)
-                    continue
-                config = cell_config(env_name, alg, seed, args.preset, args.backend, args.epsilon_init)
-                cell = run_cell(config, env_name)
-                cell["preset"] = args.preset
-                atomic_write_json(path, cell)
-                print(json.dumps({k: cell[k] for k in ("env", "algorithm", "seed", "mphv", "mpsp", "front_size",
-                                                        "front_fraction", "wall_s")}), flush=True)
+        for setting in args.settings:
+            for alg in args.algorithms:
+                for seed in args.seeds:
+                    base = os.path.join(args.out, "cells", cell_name(env_name, alg, seed, setting))
+                    if os.path.exists(base + ".json"):
+                        print(f"skip {base}.json (done)", flush=True)
+                        continue
+                    config = cell_config(env_name, alg, seed, args.preset, args.backend, args.epsilon_init, setting)
+                    cell = run_cell(config, env_name, params_path=base + ".npz")
+                    cell["preset"], cell["setting"] = args.preset, setting
+                    atomic_write_json(base + ".json", cell)
+                    print(json.dumps({k: cell[k] for k in ("env", "algorithm", "setting", "seed", "mphv", "mpsp",
+                                                            "front_size", "consensus_size", "front_fraction",
+                                                            "front_max", "wall_s")}), flush=True)
 
 
 # ---- report -------------------------------------------------------------------------------
@@ -280,6 +324,10 @@ def main(argv=None):
     run.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     run.add_argument("--backend", choices=("mjx", "mujoco"), default="mujoco", help="MP-MuJoCo physics")
     run.add_argument("--epsilon-init", type=float, nargs="+", help="initial negotiation vector, one per party")
+    run.add_argument("--settings", nargs="+", default=["recommended"],
+                     help=f"policy / variation settings: {', '.join(SETTINGS)} or one named by --setting-json")
+    run.add_argument("--setting-json", nargs=2, action="append", metavar=("NAME", "JSON"),
+                     help='define a setting, e.g. de_cr01 \'{"variation": "de", "CR": 0.1}\'')
     run.add_argument("--out", required=True)
     rep = sub.add_parser("report", help="tables and figures from the finished cells")
     rep.add_argument("--out", required=True)

@@ -8,13 +8,14 @@ over all normalised objectives), so the archive keeps a spread of policies the u
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from mppn_jax import dominance
+from mppn_jax.obs_norm import Normaliser
 from mppn_jax.selection import crowding_distance
 
 
@@ -26,19 +27,25 @@ class Archive:
         params: ``(A, D)``.
         fitness: ``(A, M)`` raw objectives.
         valid: ``(A,)`` bool, which rows hold an archived solution.
+        norm: each row's observation normaliser ``(A, obs_size)`` (SPEC §5), or ``None``.
     """
 
     params: jax.Array
     fitness: jax.Array
     valid: jax.Array
+    norm: Optional[Normaliser] = None
 
 
-def empty(size: int, num_params: int, num_objectives: int) -> Archive:
-    """An empty archive of capacity ``size``."""
+def empty(size: int, num_params: int, num_objectives: int, observation_size: Optional[int] = None) -> Archive:
+    """An empty archive of capacity ``size`` (with normalisers when ``observation_size`` is given)."""
+    norm = None
+    if observation_size is not None:
+        norm = Normaliser(jnp.zeros((size, observation_size), jnp.float32), jnp.ones((size, observation_size), jnp.float32))
     return Archive(
         params=jnp.zeros((size, num_params), jnp.float32),
         fitness=jnp.zeros((size, num_objectives), jnp.float32),
         valid=jnp.zeros((size,), bool),
+        norm=norm,
     )
 
 
@@ -51,6 +58,7 @@ def update(
     high: jax.Array,
     partition: Sequence[Sequence[int]],
     duplicate_tol: float,
+    norm: Optional[Normaliser] = None,
 ) -> Archive:
     """Merge candidates into the archive.
 
@@ -62,6 +70,7 @@ def update(
         low, high: ``(M,)`` normalisation table.
         partition: objective indices per party (static).
         duplicate_tol: tolerance in normalised units for "same objective vector".
+        norm: the candidates' normalisers (required when the archive keeps them).
 
     Returns:
         The new archive (same shapes).
@@ -76,4 +85,7 @@ def update(
     crowd = crowding_distance(g, jnp.zeros(keep.shape, jnp.int32), keep)
     idx = jnp.arange(keep.shape[0])
     order = jnp.lexsort((idx, -crowd, (~keep).astype(jnp.int32)))[:size]
-    return Archive(params=p[order], fitness=f[order], valid=keep[order])
+    merged = None
+    if archive.norm is not None:
+        merged = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b])[order], archive.norm, norm)
+    return Archive(params=p[order], fitness=f[order], valid=keep[order], norm=merged)

@@ -58,6 +58,15 @@ def build_parser() -> argparse.ArgumentParser:
                      help="mppn: safety parties as hard constraints at --constraint-thresholds (SPEC §3)")
     run.add_argument("--constraint-thresholds", type=float, nargs="+", metavar="D",
                      help="raw-units safety thresholds (cnsga2, --hard-constraints); default: range midpoints")
+    run.add_argument("--policy", choices=("mlp", "linear"), help="policy class (default: the env family's)")
+    run.add_argument("--obs-norm", choices=("on", "off"),
+                     help="observation normalisation, running mean/variance (default: the env family's)")
+    run.add_argument("--variation", choices=("de", "sbx", "gaussian"),
+                     help="de: DE/rand/1/bin (the paper's); sbx: SBX + polynomial mutation; gaussian: θ + σ·N(0, I) "
+                          "(default: the env family's)")
+    run.add_argument("--F", type=float, help="DE mutation factor F (default: the env family's)")
+    run.add_argument("--CR", type=float, help="DE crossover rate CR (default: the env family's)")
+    run.add_argument("--sigma", type=float, help="step σ of --variation gaussian (default: the env family's)")
     run.add_argument("--population-size", type=int, help="N, population size (>= 4)")
     run.add_argument("--generations", type=int, help="G, number of generations (>= 1)")
     run.add_argument("--horizon", type=int, help="T, control steps per episode (default: the env's)")
@@ -87,6 +96,11 @@ def config_from_args(args):
         "horizon": args.horizon,
         "seed": args.seed,
         "checkpoint_every": args.checkpoint_every,
+        "policy": args.policy,
+        "variation": args.variation,
+        "F": args.F,
+        "CR": args.CR,
+        "sigma": args.sigma,
     }
     fields.update({k: v for k, v in flags.items() if v is not None})
     if args.env_option:
@@ -99,6 +113,8 @@ def config_from_args(args):
         fields["hard_constraints"] = True
     if args.backend is not None:
         fields["env_options"] = {**fields.get("env_options", {}), "backend": args.backend}
+    if args.obs_norm is not None:
+        fields["obs_norm"] = args.obs_norm == "on"
     if args.no_progress:
         fields["progress"] = False
     return Config.from_dict(fields)
@@ -106,13 +122,15 @@ def config_from_args(args):
 
 def summary(result) -> str:
     f = result.final
+    c = result.config
     lines = [
-        f"env {result.problem.name}  algorithm {result.config.algorithm}  "
-        f"N={result.config.population_size}  G={f['generations']}",
-        f"MPHV {float(f['mphv']):.6g}  MPSP {float(f['mpsp']):.6g}  "
+        f"env {result.problem.name}  algorithm {c.algorithm}  N={c.population_size}  G={f['generations']}  "
+        f"policy {c.policy}  obs_norm {c.obs_norm}  variation {c.variation}",
+        f"front: {int(f['front_size'])} members  MPHV {float(f['mphv']):.6g}  MPSP {float(f['mpsp']):.6g}  "
         f"HV per party {[round(float(x), 6) for x in f['hv']]}",
-        f"epsilon {[round(float(x), 4) for x in f['epsilon']]}  |F_joint| {f['joint_size']}  "
-        f"front size {int(f['front_size'])}  archive {len(result.archive_objectives)}",
+        f"consensus: {int(f['consensus_size'])} of them accepted by every party at epsilon "
+        f"{[round(float(x), 4) for x in f['epsilon']]}  MPHV {float(f['consensus_mphv']):.6g}",
+        f"|F_joint| {f['joint_size']} (unique members of the last candidate set)  archive {len(result.archive_objectives)}",
     ]
     if f.get("mphv_fraction_of_true") is not None:
         lines.append(

@@ -18,8 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mppn_jax.policy import ACTIVATIONS
+from mppn_jax.policy import ACTIVATIONS, POLICIES
 from mppn_jax.selection import RANKINGS
+from mppn_jax.variation import VARIATIONS
 
 Reference = Union[str, Tuple[float, ...]]
 PerParty = Union[float, Tuple[float, ...]]
@@ -27,6 +28,16 @@ PerParty = Union[float, Tuple[float, ...]]
 
 class ConfigError(ValueError):
     """A config field has a value outside its allowed range."""
+
+
+# Fields whose default depends on the env family (``None`` in ``Config``): an env's
+# ``recommended`` dict fills them, then these global values do (they are the paper's settings:
+# an MLP on raw observations, DE/rand/1/bin at F = 0.5, CR = 0.9).
+PAPER_SETTINGS: Dict[str, Any] = {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.5, "CR": 0.9}
+FAMILY_DEFAULTS: Dict[str, Any] = {**PAPER_SETTINGS, "sigma": 0.02}
+# pymoo's convention needs a box for SBX and polynomial mutation; policies have none, so SBX
+# uses |θ| <= this unless param_clip (or the problem's own bounds) says otherwise.
+SBX_DEFAULT_BOX = 1.0
 
 
 def _fail(field: str, value: Any, allowed: str) -> None:
@@ -49,9 +60,21 @@ class Config:
         hidden_sizes: MLP hidden widths.
         activation: MLP activation.
         init_scale: multiplier on the policy initialiser's draws.
-        F: DE mutation factor, in (0, 2].
-        CR: DE crossover rate, in [0, 1].
-        param_clip: optional |θ| bound applied to DE trials (policies only).
+        policy: ``"mlp"`` (``hidden_sizes``, ``activation``) or ``"linear"``; ``None`` = the env
+            family's recommendation (README, "Defaults per env family").
+        obs_norm: observation normalisation (SPEC §5): running mean and variance of the policies'
+            inputs, merged once per generation; ``None`` = the env family's recommendation.
+        variation: ``"de"`` (DE/rand/1/bin, the paper's), ``"sbx"`` (SBX + polynomial
+            mutation, pymoo's NSGA-II operators) or ``"gaussian"`` (θ + σ·N(0, I));
+            ``None`` = the env family's recommendation.
+        F: DE mutation factor, in (0, 2]; ``None`` = recommended (0.5 by default).
+        CR: DE crossover rate, in [0, 1]; ``None`` = recommended (0.9 by default).
+        sigma: step σ of ``variation="gaussian"``, > 0; ``None`` = recommended (0.02).
+        sbx_eta, sbx_prob: SBX distribution index (> 0) and per-mating probability ([0, 1]).
+        pm_eta, pm_prob: polynomial mutation's index (> 0) and per-gene probability ([0, 1];
+            ``None`` = min(0.5, 1/D), pymoo's default).
+        param_clip: optional |θ| bound applied to every offspring (policies only); with
+            ``variation="sbx"`` it is the box of pymoo's bounds convention (default 1.0).
         epsilon_init: initial ε, one value or one per party, in [0, 1].
         delta_epsilon: Δε, in (0, 1).
         epsilon_min: floor ε_min, in [0, epsilon_init].
@@ -85,8 +108,16 @@ class Config:
     hidden_sizes: Tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     init_scale: float = 1.0
-    F: float = 0.5
-    CR: float = 0.9
+    policy: Optional[str] = None
+    obs_norm: Optional[bool] = None
+    variation: Optional[str] = None
+    F: Optional[float] = None
+    CR: Optional[float] = None
+    sigma: Optional[float] = None
+    sbx_eta: float = 15.0
+    sbx_prob: float = 0.9
+    pm_eta: float = 20.0
+    pm_prob: Optional[float] = None
     param_clip: Optional[float] = None
     epsilon_init: PerParty = 0.5
     delta_epsilon: float = 0.9
@@ -153,10 +184,25 @@ class Config:
             _fail("activation", self.activation, " | ".join(sorted(ACTIVATIONS)))
         if not is_num(self.init_scale) or self.init_scale <= 0:
             _fail("init_scale", self.init_scale, "a number > 0")
-        if not is_num(self.F) or not (0 < self.F <= 2):
-            _fail("F", self.F, "a number in (0, 2]")
-        if not is_num(self.CR) or not (0 <= self.CR <= 1):
-            _fail("CR", self.CR, "a number in [0, 1]")
+        if self.policy is not None and self.policy not in POLICIES:
+            _fail("policy", self.policy, "None (the env's recommendation) | " + " | ".join(POLICIES))
+        if self.obs_norm is not None and not isinstance(self.obs_norm, bool):
+            _fail("obs_norm", self.obs_norm, "None (the env's recommendation) | true | false")
+        if self.variation is not None and self.variation not in VARIATIONS:
+            _fail("variation", self.variation, "None (the env's recommendation) | " + " | ".join(VARIATIONS))
+        if self.F is not None and (not is_num(self.F) or not (0 < self.F <= 2)):
+            _fail("F", self.F, "None or a number in (0, 2]")
+        if self.CR is not None and (not is_num(self.CR) or not (0 <= self.CR <= 1)):
+            _fail("CR", self.CR, "None or a number in [0, 1]")
+        if self.sigma is not None and (not is_num(self.sigma) or self.sigma <= 0):
+            _fail("sigma", self.sigma, "None or a number > 0")
+        for name in ("sbx_eta", "pm_eta"):
+            if not is_num(getattr(self, name)) or getattr(self, name) <= 0:
+                _fail(name, getattr(self, name), "a number > 0")
+        if not is_num(self.sbx_prob) or not (0 <= self.sbx_prob <= 1):
+            _fail("sbx_prob", self.sbx_prob, "a number in [0, 1]")
+        if self.pm_prob is not None and (not is_num(self.pm_prob) or not (0 <= self.pm_prob <= 1)):
+            _fail("pm_prob", self.pm_prob, "None (= min(0.5, 1/D)) or a number in [0, 1]")
         if self.param_clip is not None and (not is_num(self.param_clip) or self.param_clip <= 0):
             _fail("param_clip", self.param_clip, "None or a number > 0")
         for name in ("epsilon_init", "epsilon_min", "epsilon_max"):
@@ -229,6 +275,24 @@ class Config:
     def replace(self, **changes) -> "Config":
         return dataclasses.replace(self, **changes)
 
+    def with_defaults(self, recommended: Optional[Dict[str, Any]] = None) -> "Config":
+        """This config with every env-family field that is ``None`` filled in: first from
+        ``recommended`` (an env's ``recommended`` dict), then from ``FAMILY_DEFAULTS``.
+
+        Raises:
+            ConfigError: a recommendation names an unknown field or a bad value.
+        """
+        rec = dict(recommended or {})
+        unknown = sorted(set(rec) - set(FAMILY_DEFAULTS))
+        if unknown:
+            raise ConfigError(f"recommended settings: unknown field(s) {unknown}; allowed: {sorted(FAMILY_DEFAULTS)}")
+        fill = {k: rec.get(k, FAMILY_DEFAULTS[k]) for k in FAMILY_DEFAULTS if getattr(self, k) is None}
+        return self.replace(**fill) if fill else self
+
+    @property
+    def is_resolved(self) -> bool:
+        return all(getattr(self, k) is not None for k in FAMILY_DEFAULTS)
+
 
 def _as_tuple(v) -> tuple:
     return tuple(v) if isinstance(v, (tuple, list)) else (v,)
@@ -246,6 +310,9 @@ class StaticConfig:
     archive_size: int
     duplicate_tol: float
     clip: bool
+    variation: str = "de"
+    obs_norm: bool = False
+    observation_size: int = 0
 
 
 @struct.dataclass
@@ -254,6 +321,11 @@ class Knobs:
 
     F: jax.Array
     CR: jax.Array
+    sigma: jax.Array
+    sbx_eta: jax.Array
+    sbx_prob: jax.Array
+    pm_eta: jax.Array
+    pm_prob: jax.Array
     delta_epsilon: jax.Array
     epsilon_min: jax.Array  # (K,)
     epsilon_max: jax.Array  # (K,)
@@ -278,8 +350,12 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
 
     Raises:
         ConfigError: a per-party field of the wrong length, a reference vector of the wrong
-            size, or ε bounds out of order.
+            size, ε bounds out of order, or ``obs_norm`` on a problem without observations.
     """
+    if not config.is_resolved:
+        config = config.with_defaults(problem.info.get("recommended"))
+    if config.obs_norm and problem.evaluate_normalised is None:
+        _fail("obs_norm", config.obs_norm, f"false for {problem.name!r}, which has no observations to normalise")
     k = problem.num_parties
     m = problem.num_objectives
     eps_init = config.per_party("epsilon_init", k)
@@ -333,6 +409,8 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         clip, lo, hi = True, problem.bounds[0], problem.bounds[1]
     elif config.param_clip is not None:
         clip, lo, hi = True, np.array([-config.param_clip]), np.array([config.param_clip])
+    elif config.variation == "sbx":
+        clip, lo, hi = True, np.array([-SBX_DEFAULT_BOX]), np.array([SBX_DEFAULT_BOX])
     else:
         clip, lo, hi = False, np.zeros((1,)), np.zeros((1,))
     static = StaticConfig(
@@ -344,11 +422,20 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         archive_size=config.archive_size,
         duplicate_tol=float(config.duplicate_tol),
         clip=clip,
+        variation=config.variation,
+        obs_norm=bool(config.obs_norm),
+        observation_size=int(problem.observation_size) if config.obs_norm else 0,
     )
+    pm_prob = config.pm_prob if config.pm_prob is not None else min(0.5, 1.0 / problem.num_params)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     knobs = Knobs(
         F=f32(config.F),
         CR=f32(config.CR),
+        sigma=f32(config.sigma),
+        sbx_eta=f32(config.sbx_eta),
+        sbx_prob=f32(config.sbx_prob),
+        pm_eta=f32(config.pm_eta),
+        pm_prob=f32(pm_prob),
         delta_epsilon=f32(config.delta_epsilon),
         epsilon_min=f32(eps_min),
         epsilon_max=f32(eps_max),

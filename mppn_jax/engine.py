@@ -3,17 +3,19 @@
 ``make_engine(static, problem)`` returns pure functions over an immutable ``EvolutionState``:
 
 - ``init(key, knobs, epsilon_init) -> state``: initial population, its evaluation, archive.
-- ``step(state, key, knobs) -> (state, metrics)``: DE offspring → evaluation (rollouts) →
-  C = P ∪ Q → normalisation → ε-acceptance against the reference → per-party fronts → ranking
-  → environmental selection → negotiation update → archive → in-loop metrics.
-- ``front(state, knobs) -> mask``: the negotiated front of the population (SPEC §6).
+- ``step(state, key, knobs) -> (state, metrics)``: offspring (DE, SBX + PM or Gaussian) →
+  evaluation (rollouts; with observation normalisation, under the running statistics, which are
+  then merged with the new observations) → C = P ∪ Q → normalisation → ε-acceptance against
+  the reference → per-party fronts → ranking → environmental selection → negotiation update →
+  archive → in-loop metrics of the scored front and of the consensus.
+- ``front(state, knobs) -> (front, consensus, metrics)``: SPEC §6's two sets of the population.
 
 Nothing here talks to the host; the caller jits these once (``evolve`` does).
 """
 
 from __future__ import annotations
 
-from typing import Dict, NamedTuple
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +23,7 @@ import numpy as np
 from flax import struct
 
 from mppn_jax import archive as archive_lib
-from mppn_jax import de, dominance, metrics, negotiation
+from mppn_jax import dominance, metrics, negotiation, obs_norm, variation
 from mppn_jax.config import Knobs, StaticConfig
 from mppn_jax.negotiation import NegotiationState
 from mppn_jax.problems import Problem
@@ -34,11 +36,14 @@ class EvolutionState:
 
     Attributes:
         generation: int32 scalar, generations completed.
-        population: ``(N, D)`` parameters.
+        population: ``(N, D)`` parameters, in selection order (best first).
         fitness: ``(N, M)`` raw objectives.
         valid: ``(N,)`` bool, finite objectives.
         negotiation: ε and previous party HVs.
         archive: bounded MP-non-dominated archive.
+        obs_stats: running observation statistics (SPEC §5), or ``None`` without ``obs_norm``.
+        norm: each member's normaliser ``(N, obs_size)`` (the one it was evaluated with), or
+            ``None``.
     """
 
     generation: jax.Array
@@ -47,6 +52,8 @@ class EvolutionState:
     valid: jax.Array
     negotiation: NegotiationState
     archive: archive_lib.Archive
+    obs_stats: Optional[obs_norm.ObsStats] = None
+    norm: Optional[obs_norm.Normaliser] = None
 
 
 class Engine(NamedTuple):
@@ -70,7 +77,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     """Build the pure ``init`` / ``step`` / ``front`` functions for a static structure.
 
     Args:
-        static: hashable structure (sizes, algorithm, partition).
+        static: hashable structure (sizes, algorithm, partition, variation, obs_norm).
         problem: what to optimise.
     """
     n = static.population_size
@@ -78,6 +85,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     member = negotiation.membership(partition, static.num_objectives)
     rank_fn = RANKINGS[static.algorithm]
     uses_eps = static.algorithm in USES_EPSILON
+    vary = variation.make_variation(static.variation)
     raw_scale = (
         metrics.raw_hv_scale(problem.low, problem.high, partition)
         if problem.report_raw_units
@@ -87,26 +95,28 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     def party_hv(g, valid):
         return jnp.stack([metrics.hypervolume(dominance.party_columns(g, p), valid) for p in partition])
 
-    def front_mask(g, valid, epsilon, knobs):
-        """Negotiated front: MP-non-dominated members of the joint set (or of all, if empty)."""
-        if uses_eps:
-            ref = negotiation.reference_point(g, valid, knobs.ref_fixed, knobs.ref_values)
-            accept = negotiation.acceptance(g, valid, ref, epsilon, member)  # (n, K)
-            joint = jnp.all(accept, axis=1)
-            # Hard-constraint parties (ε_max = 0, SPEC §3 / App. E.2) never yield: when the
-            # joint set is empty the fallback is still limited to members they accept.
-            hard = knobs.epsilon_max <= 0  # (K,)
-            feasible = valid & jnp.all(accept | ~hard[None, :], axis=1)
-            fallback = jnp.where(jnp.any(feasible), feasible, valid)
-            base = jnp.where(jnp.any(joint), joint, fallback)
-        else:
-            base = valid
-        nd = dominance.mp_nondominated(g, partition, base)
-        return nd & ~dominance.duplicates(g, nd, static.duplicate_tol)
+    def acceptance(g, valid, epsilon, knobs):
+        ref = negotiation.reference_point(g, valid, knobs.ref_fixed, knobs.ref_values)
+        return negotiation.acceptance(g, valid, ref, epsilon, member)  # (n, K)
+
+    def scored_sets(g, valid, epsilon, knobs):
+        """SPEC §6: ``front`` = unique valid MP-non-dominated members; ``consensus`` = the
+        members of ``front`` every party accepts at ``epsilon`` (reference over these rows)."""
+        accept = acceptance(g, valid, epsilon, knobs)
+        # A party with a fixed reference and ε_max = 0 is a hard constraint (SPEC §3, App. E.2):
+        # a member it rejects is not a solution, so it is left out of the front as well.
+        fixed_party = jnp.all(jnp.where(jnp.asarray(member), knobs.ref_fixed[None, :], True), axis=1)  # (K,)
+        hard = fixed_party & (knobs.epsilon_max <= 0)
+        feasible = valid & jnp.all(accept | ~hard[None, :], axis=1)
+        nd = dominance.mp_nondominated(g, partition, feasible)
+        front = nd & ~dominance.duplicates(g, nd, static.duplicate_tol)
+        return front, front & jnp.all(accept, axis=1)
 
     def in_loop_metrics(g, valid, epsilon, knobs):
-        mask = front_mask(g, valid, epsilon, knobs)
-        pm = metrics.party_front_metrics(g, mask, partition, knobs.weights, raw_scale=jnp.asarray(raw_scale))
+        front, consensus = scored_sets(g, valid, epsilon, knobs)
+        scale = jnp.asarray(raw_scale)
+        pm = metrics.party_front_metrics(g, front, partition, knobs.weights, raw_scale=scale)
+        cm = metrics.party_front_metrics(g, consensus, partition, knobs.weights, raw_scale=scale)
         hv_norm = pm["hv"] / raw_scale
         return {
             "mphv": pm["mphv"],
@@ -115,38 +125,53 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
             "sp": pm["sp"],
             "mphv_normalised": jnp.sum(knobs.weights * hv_norm),
             "jain": metrics.adjusted_jain(hv_norm, knobs.jain_alpha),
-            "front_size": jnp.sum(mask),
-        }, mask
+            "front_size": jnp.sum(front),
+            "consensus_size": jnp.sum(consensus),
+            "consensus_mphv": cm["mphv"],
+            "consensus_hv": cm["hv"],
+        }, front, consensus
 
     def bounds(knobs):
         return (knobs.clip_low, knobs.clip_high) if static.clip else None
+
+    def evaluate(key, params, stats):
+        """Objectives of ``params``; with obs_norm also their normaliser and the new stats."""
+        if not static.obs_norm:
+            return problem.evaluate(key, params).astype(jnp.float32), None, None
+        now = obs_norm.normaliser(stats)
+        norm = obs_norm.Normaliser(*(jnp.broadcast_to(x, (params.shape[0],) + x.shape) for x in now))
+        f, batch = problem.evaluate_normalised(key, params, norm)
+        f = f.astype(jnp.float32)
+        ok = jnp.all(jnp.isfinite(f), axis=1)  # a diverged member's observations are not merged
+        return f, norm, obs_norm.merge(stats, obs_norm.merge_rows(batch, ok))
 
     def init(key, knobs: Knobs, epsilon_init) -> EvolutionState:
         key_pop, key_eval = jax.random.split(key)
         pop = problem.init(key_pop, n)
         if static.clip:
             pop = jnp.clip(pop, knobs.clip_low, knobs.clip_high)
-        f = problem.evaluate(key_eval, pop).astype(jnp.float32)
+        stats = obs_norm.empty(static.observation_size) if static.obs_norm else None
+        f, norm, stats = evaluate(key_eval, pop, stats)
         g, valid = normalise(f, knobs.low, knobs.high)
         arch = archive_lib.update(
-            archive_lib.empty(static.archive_size, static.num_params, static.num_objectives),
-            pop, f, valid, knobs.low, knobs.high, partition, static.duplicate_tol,
+            archive_lib.empty(static.archive_size, static.num_params, static.num_objectives,
+                              static.observation_size if static.obs_norm else None),
+            pop, f, valid, knobs.low, knobs.high, partition, static.duplicate_tol, norm,
         )
         neg = NegotiationState(epsilon=jnp.asarray(epsilon_init, jnp.float32), prev_hv=party_hv(g, valid))
-        return EvolutionState(jnp.int32(0), pop, f, valid, neg, arch)
+        return EvolutionState(jnp.int32(0), pop, f, valid, neg, arch, stats, norm)
 
     def step(state: EvolutionState, key, knobs: Knobs):
         key_var, key_eval = jax.random.split(key)
-        offspring = de.de_rand_1_bin(key_var, state.population, knobs.F, knobs.CR, bounds(knobs))
-        f_off = problem.evaluate(key_eval, offspring).astype(jnp.float32)  # (N, M)
+        offspring = vary(key_var, state.population, knobs, bounds(knobs))
+        f_off, norm_off, stats = evaluate(key_eval, offspring, state.obs_stats)  # (N, M)
 
         params_c = jnp.concatenate([state.population, offspring])  # (2N, D)
         f_c = jnp.concatenate([state.fitness, f_off])  # (2N, M)
         g_c, valid_c = normalise(f_c, knobs.low, knobs.high)
 
         eps = state.negotiation.epsilon
-        ref = negotiation.reference_point(g_c, valid_c, knobs.ref_fixed, knobs.ref_values)
-        accept = negotiation.acceptance(g_c, valid_c, ref, eps, member)  # (2N, K)
+        accept = acceptance(g_c, valid_c, eps, knobs)  # (2N, K)
         if not uses_eps:
             accept = jnp.ones_like(accept) & valid_c[:, None]
         party_front = jnp.stack(
@@ -160,8 +185,11 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         survivors = sel.order[:n]
 
         pop, fit, valid = params_c[survivors], f_c[survivors], valid_c[survivors]
+        take = lambda a, b: jnp.concatenate([a, b])[survivors]  # noqa: E731
+        norm = None if norm_off is None else jax.tree_util.tree_map(take, state.norm, norm_off)
         g = g_c[survivors]
-        joint_size = jnp.sum(jnp.all(accept, axis=1))
+        # |F_joint| counts unique members (SPEC §2): copies of one policy are one solution.
+        joint_size = jnp.sum(jnp.all(accept, axis=1) & ~dup)
         hv_pop = party_hv(g, valid)
         if uses_eps:
             neg = negotiation.update(
@@ -171,9 +199,10 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         else:
             neg = NegotiationState(epsilon=eps, prev_hv=hv_pop)
         arch = archive_lib.update(
-            state.archive, offspring, f_off, valid_c[n:], knobs.low, knobs.high, partition, static.duplicate_tol
+            state.archive, offspring, f_off, valid_c[n:], knobs.low, knobs.high, partition, static.duplicate_tol,
+            norm_off,
         )
-        m, _ = in_loop_metrics(g, valid, neg.epsilon, knobs)
+        m, _, _ = in_loop_metrics(g, valid, neg.epsilon, knobs)
         m.update(
             epsilon=neg.epsilon,
             epsilon_used=eps,
@@ -182,13 +211,13 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
             num_invalid=jnp.sum(~valid_c),
             archive_size=jnp.sum(arch.valid),
         )
-        new_state = EvolutionState(state.generation + 1, pop, fit, valid, neg, arch)
+        new_state = EvolutionState(state.generation + 1, pop, fit, valid, neg, arch, stats, norm)
         return new_state, m
 
     def front(state: EvolutionState, knobs: Knobs):
+        """``(front mask (N,), consensus mask (N,), metrics)`` of the population (SPEC §6)."""
         g, valid = normalise(state.fitness, knobs.low, knobs.high)
-        valid = valid & state.valid
-        m, mask = in_loop_metrics(g, valid, state.negotiation.epsilon, knobs)
-        return mask, m
+        m, front_mask, consensus = in_loop_metrics(g, valid & state.valid, state.negotiation.epsilon, knobs)
+        return front_mask, consensus, m
 
     return Engine(init=init, step=step, front=front)

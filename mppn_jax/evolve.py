@@ -30,8 +30,8 @@ from mppn_jax.rollout import env_problem
 RESUMABLE_CHANGES = ("generations", "progress", "checkpoint_every")
 
 
-def build_problem(config: Config) -> Problem:
-    """The problem a config names: a registered env (with an MLP policy) or a test problem.
+def make_env(config: Config):
+    """The env ``config.env`` names (cached per name and options), or ``None`` for a test problem.
 
     Raises:
         ConfigError: unknown name or bad option, naming the field.
@@ -39,40 +39,70 @@ def build_problem(config: Config) -> Problem:
     import envs
 
     if config.env in TEST_PROBLEMS:
-        try:
-            return TEST_PROBLEMS[config.env](**config.env_options)
-        except TypeError as e:
-            raise ConfigError(f"config.env_options: {e}") from None
+        return None
     if config.env not in envs.registered_names():
         raise ConfigError(
             f"config.env: got {config.env!r}; allowed: "
             f"{' | '.join(sorted(envs.registered_names()) + sorted(TEST_PROBLEMS))}"
         )
-    try:
-        env = envs.make(config.env, **config.env_options)
-    except TypeError as e:
-        raise ConfigError(f"config.env_options: {e}") from None
-    except ValueError as e:
-        raise ConfigError(f"config.env_options: {e}") from None
-    return env_problem(
+    key = json.dumps([config.env, config.env_options], sort_keys=True, default=str)
+    if key not in _ENVS:
+        try:
+            _ENVS[key] = envs.make(config.env, **config.env_options)
+        except TypeError as e:
+            raise ConfigError(f"config.env_options: {e}") from None
+        except ValueError as e:
+            raise ConfigError(f"config.env_options: {e}") from None
+    return _ENVS[key]
+
+
+def resolve_defaults(config: Config) -> Config:
+    """``config`` with its env-family fields (``policy``, ``obs_norm``, ``variation``, ``F``,
+    ``CR``, ``sigma``) filled from the env's ``recommended`` settings where they are ``None``."""
+    if config.is_resolved:
+        return config
+    env = make_env(config)
+    return config.with_defaults(getattr(env, "recommended", None) if env is not None else None)
+
+
+def build_problem(config: Config) -> Problem:
+    """The problem a config names: a registered env (with its policy) or a test problem.
+
+    Raises:
+        ConfigError: unknown name or bad option, naming the field.
+    """
+    config = resolve_defaults(config)
+    env = make_env(config)
+    if env is None:
+        try:
+            return TEST_PROBLEMS[config.env](**config.env_options)
+        except TypeError as e:
+            raise ConfigError(f"config.env_options: {e}") from None
+    problem = env_problem(
         env,
         horizon=config.horizon,
         episodes_per_member=config.episodes_per_member,
         hidden_sizes=config.hidden_sizes,
         activation=config.activation,
         init_scale=config.init_scale,
+        policy=config.policy,
     )
+    problem.info["recommended"] = dict(getattr(env, "recommended", {}))
+    return problem
 
 
 # Runs that differ only in seed, generations or numeric knobs reuse one problem, one engine
 # and one compiled step (tests, seed sweeps): keyed by the structural config fields.
-_PROBLEM_FIELDS = ("env", "env_options", "horizon", "episodes_per_member", "hidden_sizes", "activation", "init_scale")
+_PROBLEM_FIELDS = ("env", "env_options", "horizon", "episodes_per_member", "hidden_sizes", "activation", "init_scale",
+                   "policy")
+_ENVS: Dict[str, Any] = {}
 _PROBLEMS: Dict[str, Problem] = {}
 _ENGINES: Dict[Any, tuple] = {}
 _COMPILED: Dict[Any, Any] = {}
 
 
 def _cached_problem(config: Config) -> Problem:
+    config = resolve_defaults(config)
     d = config.to_dict()
     key = json.dumps({k: d[k] for k in _PROBLEM_FIELDS}, sort_keys=True)
     if key not in _PROBLEMS:
@@ -148,15 +178,22 @@ class Result:
     """What a run returns (SPEC §6).
 
     Attributes:
-        config: the run config.
+        config: the run config, with the env-family defaults filled in.
         problem: the problem that was optimised.
         population, fitness, valid: final population ``(N, D)``, raw objectives ``(N, M)``, mask.
-        front_params, front_objectives: the negotiated front (raw objectives).
+        front_params, front_objectives: ``front``, the scored set: the unique valid
+            MP-non-dominated members of the final population (raw objectives).
+        consensus_indices: rows of ``front`` that every party accepts at the final ε (the
+            negotiated consensus; may be empty).
         archive_params, archive_objectives: MP-non-dominated archive.
-        final: final metrics (mphv, mpsp, hv, sp, epsilon, joint_size, jain, ...).
+        final: final metrics (mphv, mpsp, hv, sp of ``front``; consensus_size, consensus_mphv;
+            epsilon, joint_size, jain, ...).
         history: per-generation metrics, arrays with a leading generation axis.
         timing: compile and run seconds.
         flops: XLA cost analysis of the generation step and of the run.
+        front_norm, archive_norm: with ``obs_norm``, each row's observation normaliser
+            (``{"mean": (F, obs), "std": (F, obs)}``): a policy is its parameters *and* these.
+        obs_stats: with ``obs_norm``, the run's running statistics (``count``, ``mean``, ``var``).
     """
 
     config: Config
@@ -172,6 +209,18 @@ class Result:
     history: Dict[str, np.ndarray]
     timing: Dict[str, float]
     flops: Dict[str, Optional[float]]
+    consensus_indices: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0,), np.int64))
+    front_norm: Optional[Dict[str, np.ndarray]] = None
+    archive_norm: Optional[Dict[str, np.ndarray]] = None
+    obs_stats: Optional[Dict[str, Any]] = None
+
+    @property
+    def consensus_params(self) -> np.ndarray:
+        return self.front_params[self.consensus_indices]
+
+    @property
+    def consensus_objectives(self) -> np.ndarray:
+        return self.front_objectives[self.consensus_indices]
 
     def to_json(self) -> Dict[str, Any]:
         """The ``results.json`` document."""
@@ -192,7 +241,10 @@ class Result:
             "final": _jsonable(self.final),
             "history": _jsonable(self.history),
             "front": {"objectives": self.front_objectives.tolist()},
+            "consensus": {"objectives": self.consensus_objectives.tolist(),
+                          "indices": np.asarray(self.consensus_indices).tolist()},
             "archive": {"objectives": self.archive_objectives.tolist()},
+            "obs_stats": _jsonable(self.obs_stats),
             "timing": self.timing,
             "flops": self.flops,
             "versions": versions(),
@@ -202,13 +254,19 @@ class Result:
         """Write ``results.json``, ``front.npz`` and the plots into ``out_dir`` (atomically)."""
         os.makedirs(out_dir, exist_ok=True)
         ckpt.atomic_write_json(os.path.join(out_dir, "results.json"), self.to_json())
+        extra = {}
+        for prefix, norm in (("", self.front_norm), ("archive_", self.archive_norm)):
+            if norm is not None:
+                extra[f"{prefix}obs_mean"], extra[f"{prefix}obs_std"] = norm["mean"], norm["std"]
         ckpt.atomic_savez(
             os.path.join(out_dir, "front.npz"),
             objectives=self.front_objectives,
             params=self.front_params,
+            consensus_indices=np.asarray(self.consensus_indices),
             archive_objectives=self.archive_objectives,
             archive_params=self.archive_params,
             objective_names=np.array(self.problem.objective_names),
+            **extra,
         )
         from mppn_jax import plots
 
@@ -241,6 +299,12 @@ def _cpu_model() -> str:
     except OSError:
         pass
     return platform.processor()
+
+
+def _plain(x):
+    """A metric as a Python number or list (not a 0-d numpy array)."""
+    a = np.asarray(x)
+    return a.item() if a.ndim == 0 else a.tolist()
 
 
 def _jsonable(x):
@@ -303,7 +367,11 @@ def evolve(
     Returns:
         A ``Result``.
     """
-    problem = problem if problem is not None else _cached_problem(config)
+    if problem is None:
+        config = resolve_defaults(config)
+        problem = _cached_problem(config)
+    else:
+        config = config.with_defaults(problem.info.get("recommended"))
     static, knobs, eps_init = resolve(config, problem)
     engine, init_fn, step_fn, front_fn = jitted_engine(static, problem)
     config_json = json.dumps(config.to_dict())
@@ -349,8 +417,9 @@ def evolve(
             elapsed = time.perf_counter() - t_run
             bar.set_postfix(
                 mphv=f"{float(m['mphv']):.4g}",
+                front=int(m["front_size"]),
+                consensus=int(m["consensus_size"]),
                 eps="/".join(f"{e:.3f}" for e in np.asarray(m["epsilon"])),
-                joint=int(m["joint_size"]),
                 gens_s=f"{(gen + 1 - start) / max(elapsed, 1e-9):.2f}",
             )
             bar.update(1)
@@ -364,19 +433,28 @@ def evolve(
     if ckpt_path:
         ckpt.save_checkpoint(ckpt_path, state, loop_key, history, config_json)
 
-    mask, fm = jax.device_get(front_fn(state, knobs))
-    mask = np.asarray(mask)
+    mask, consensus, fm = jax.device_get(front_fn(state, knobs))
+    mask, consensus = np.asarray(mask), np.asarray(consensus)
     st = jax.device_get(state)
     arch_valid = np.asarray(st.archive.valid)
     hist = {k: np.stack(v) for k, v in history.items()}
-    final = {k: np.asarray(v) for k, v in fm.items()}
-    final["epsilon"] = np.asarray(st.negotiation.epsilon)
+    final = {k: _plain(v) for k, v in fm.items()}
+    final["epsilon"] = np.asarray(st.negotiation.epsilon).tolist()
     final["joint_size"] = int(hist["joint_size"][-1]) if "joint_size" in hist else 0
+    final["joint_size_counts"] = (
+        "unique valid members of the last generation's candidates C = P ∪ Q accepted by every party "
+        "at epsilon_used (the count the negotiation compared with tau); consensus_size counts front "
+        "members accepted at the final epsilon"
+    )
+    final["epsilon_used"] = np.asarray(hist["epsilon_used"][-1]).tolist() if "epsilon_used" in hist else final["epsilon"]
     final["generations"] = int(st.generation)
     true = true_front_metrics(problem, np.asarray(knobs.weights))
     if true is not None:
         final["true_front"] = true
         final["mphv_fraction_of_true"] = float(final["mphv"]) / true["mphv"] if true["mphv"] > 0 else None
+        final["consensus_mphv_fraction_of_true"] = (
+            float(final["consensus_mphv"]) / true["mphv"] if true["mphv"] > 0 else None
+        )
         a_g = (np.asarray(st.archive.fitness)[arch_valid] - problem.low) / (problem.high - problem.low)
         scale = (
             metrics.raw_hv_scale(problem.low, problem.high, problem.partition)
@@ -390,6 +468,14 @@ def evolve(
         final["archive_mphv"] = float(am["mphv"])
         final["archive_mphv_fraction_of_true"] = float(am["mphv"]) / true["mphv"] if true["mphv"] > 0 else None
 
+    def rows(norm, keep):
+        return None if norm is None else {"mean": np.asarray(norm.mean)[keep], "std": np.asarray(norm.std)[keep]}
+
+    obs_stats = None
+    if st.obs_stats is not None:
+        count = float(st.obs_stats.count)
+        obs_stats = {"count": count, "mean": np.asarray(st.obs_stats.mean),
+                     "var": np.asarray(st.obs_stats.m2) / max(count, 1.0)}
     gens_run = config.generations - start
     result = Result(
         config=config,
@@ -414,6 +500,10 @@ def evolve(
             "per_generation": step_flops,
             "run": metrics.run_flops(step_flops, config.generations) if step_flops is not None else None,
         },
+        consensus_indices=np.flatnonzero(consensus[mask]),
+        front_norm=rows(st.norm, mask),
+        archive_norm=rows(st.archive.norm, arch_valid),
+        obs_stats=obs_stats,
     )
     if out_dir:
         result.save(out_dir)
