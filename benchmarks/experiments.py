@@ -94,7 +94,6 @@ def run_cell(config: Config, env_name: str, params_path: str | None = None) -> d
     f, h, c = r.final, r.history, r.config
     true = f.get("true_front")
     front = np.asarray(r.front_objectives)
-    episodes = (f["generations"] + 1) * c.population_size * c.episodes_per_member
     if params_path:
         extra = {} if r.front_norm is None else {"obs_mean": r.front_norm["mean"], "obs_std": r.front_norm["std"]}
         atomic_savez(params_path, params=r.front_params, objectives=r.front_objectives,
@@ -117,7 +116,7 @@ def run_cell(config: Config, env_name: str, params_path: str | None = None) -> d
         "archive_fraction": f.get("archive_mphv_fraction_of_true"),
         "front_min": front.min(0).tolist() if len(front) else None,
         "front_max": front.max(0).tolist() if len(front) else None,
-        "env_steps": int(episodes * r.problem.info.get("horizon", 0)) or None,
+        "env_steps": f.get("env_steps"),
         "flops_per_run": r.flops["run"],
         "compile_s": r.timing["compile_s"], "run_s": r.timing["run_s"], "wall_s": time.perf_counter() - t0,
         "history": {k: np.asarray(h[k]).tolist() for k in ("mphv", "mpsp", "epsilon", "jain", "consensus_mphv",

@@ -150,7 +150,15 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         pop = problem.init(key_pop, n)
         if static.clip:
             pop = jnp.clip(pop, knobs.clip_low, knobs.clip_high)
-        stats = obs_norm.empty(static.observation_size) if static.obs_norm else None
+        if static.obs_norm:
+            # A calibration rollout first: the initial members are then evaluated under the
+            # statistics of their own observations, as their offspring will be, instead of
+            # under the identity: a parent scored on raw inputs and its offspring scored on
+            # normalised ones would be different policies.
+            key_stats, key_eval = jax.random.split(key_eval)
+            _, _, stats = evaluate(key_stats, pop, obs_norm.empty(static.observation_size))
+        else:
+            stats = None
         f, norm, stats = evaluate(key_eval, pop, stats)
         g, valid = normalise(f, knobs.low, knobs.high)
         arch = archive_lib.update(

@@ -448,6 +448,11 @@ def evolve(
     )
     final["epsilon_used"] = np.asarray(hist["epsilon_used"][-1]).tolist() if "epsilon_used" in hist else final["epsilon"]
     final["generations"] = int(st.generation)
+    # Member-episodes run: the initial population (twice with obs_norm: a calibration rollout
+    # first), then N offspring per generation; env steps = episodes x T.
+    episodes = (int(st.generation) + (2 if static.obs_norm else 1)) * config.population_size * config.episodes_per_member
+    final["episodes"] = episodes
+    final["env_steps"] = episodes * int(problem.info["horizon"]) if "horizon" in problem.info else None
     true = true_front_metrics(problem, np.asarray(knobs.weights))
     if true is not None:
         final["true_front"] = true

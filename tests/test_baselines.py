@@ -112,7 +112,7 @@ def test_thresholds_resolve_to_normalised_units_and_validate():
 
 def test_hard_constraints_keep_violators_out_of_the_front():
     """Every generation: when a member meets every safety threshold, no member of the
-    negotiated front violates one."""
+    front violates one."""
     base = Config(env="mp_cargorobot", population_size=16, generations=1, hard_constraints=True, progress=False)
     problem = _cached_problem(base)
     safety = [i for p in problem.partition[1:] for i in p]
@@ -128,11 +128,12 @@ def test_hard_constraints_keep_violators_out_of_the_front():
     saw_mixed = 0
     for gen in range(15):
         state, _ = step(state, jax.random.PRNGKey(gen + 1), knobs)
-        mask, _ = front(state, knobs)
+        mask, _, _ = front(state, knobs)
         f = np.asarray(state.fitness)
         feasible = np.all(f[:, safety] >= thresholds - 1e-6, axis=1) & np.asarray(state.valid)
         mask = np.asarray(mask)
-        assert mask.any()
+        # A violator is never a reported solution; with no feasible member the front is empty.
+        assert mask.any() == feasible.any()
         if feasible.any():
             assert np.all(feasible[mask]), f"generation {gen}: a violator is in the front"
             saw_mixed += int((~feasible).any())
@@ -166,5 +167,6 @@ def test_hard_constraints_front_falls_back_to_feasible_members_only():
     lo, hi = np.asarray(problem.low), np.asarray(problem.high)
     g = np.array([[0.2, 0.2, 0.9, 0.9], [0.9, 0.9, 0.1, 0.1], [0.9, 0.9, 0.1, 0.1], [0.9, 0.9, 0.1, 0.1]])
     state = state.replace(fitness=jnp.asarray(lo + g * (hi - lo), jnp.float32), valid=jnp.ones((4,), bool))
-    mask, _ = front(state, knobs)
+    mask, consensus, _ = front(state, knobs)
     assert np.asarray(mask).tolist() == [True, False, False, False]
+    assert not np.asarray(consensus).any()  # the feasible member is far from the efficiency ideal

@@ -304,13 +304,12 @@ def test_true_front_mphv_matches_moocore(depth):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_small_mppn_run_on_ftn5_reaches_stated_fraction(seed):
-    # Measured (N=16, G=60, seeds 0-5): archive 1.000 every time, negotiated front 0.34-0.59.
-    # The negotiated front is a consensus subset (the joint set at the final ε), so its MPHV is
-    # a fraction of the true front by design; the archive must recover the whole front.
+    # N = 16 < 2^5 leaves: the population cannot hold the whole front, the archive can.
+    # Measured (N=16, G=60, seeds 0-2): archive 1.000; front 0.69-0.72 of the true MPHV.
     r = evolve(Config(env="mp_ftn", env_options={"depth": 5}, population_size=16, generations=60, seed=seed,
                       hidden_sizes=(32, 32), progress=False))
     assert r.final["archive_mphv_fraction_of_true"] >= 0.95
-    assert r.final["mphv_fraction_of_true"] >= 0.30
+    assert r.final["mphv_fraction_of_true"] >= 0.60
 
 
 def test_cli_config_file_with_flag_override(tmp_path):

@@ -34,8 +34,10 @@ def grid(experiments, tmp_path_factory):
 
 def test_every_cell_is_written_once_and_skipped_on_resume(experiments, grid, capsys):
     out, argv = grid
-    cells = sorted(os.listdir(os.path.join(out, "cells")))
+    files = sorted(os.listdir(os.path.join(out, "cells")))
+    cells = [f for f in files if f.endswith(".json")]
     assert cells == sorted(f"mp_cargorobot__{a}__s{s}.json" for a in ("mppn", "mpnds") for s in (0, 1, 2))
+    assert sorted(f for f in files if f.endswith(".npz")) == [c[:-5] + ".npz" for c in cells]  # the front's policies
     before = {c: os.path.getmtime(os.path.join(out, "cells", c)) for c in cells}
     capsys.readouterr()
     experiments.main(argv)
@@ -49,7 +51,8 @@ def test_every_cell_is_written_once_and_skipped_on_resume(experiments, grid, cap
 def test_report_tables_aggregate_the_cells(experiments, grid):
     out, _ = grid
     experiments.main(["report", "--out", out])
-    cells = [json.load(open(os.path.join(out, "cells", c))) for c in sorted(os.listdir(os.path.join(out, "cells")))]
+    cells = [json.load(open(os.path.join(out, "cells", c))) for c in sorted(os.listdir(os.path.join(out, "cells")))
+             if c.endswith(".json")]
     by = {(c["algorithm"], c["seed"]): c for c in cells}
     md = open(os.path.join(out, "report", "report.md")).read()
     for alg in ("mppn", "mpnds"):
