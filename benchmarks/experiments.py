@@ -49,7 +49,9 @@ PRESETS = {
 SETTINGS = {
     "recommended": {},
     "paper": {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.5, "CR": 0.9},
-    # The variation sweep (docs/results.md, "Choosing the defaults"); each with obs_norm.
+    # The variation sweep (docs/results.md, "Choosing the defaults").
+    "mlp_sbx_raw": {"policy": "mlp", "obs_norm": False, "variation": "sbx"},
+    "mlp_de_f03_cr01_raw": {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.3, "CR": 0.1},
     "mlp_de": {"policy": "mlp", "obs_norm": True, "variation": "de", "F": 0.5, "CR": 0.9},
     "mlp_de_f03_cr01": {"policy": "mlp", "obs_norm": True, "variation": "de", "F": 0.3, "CR": 0.1},
     "mlp_sbx": {"policy": "mlp", "obs_norm": True, "variation": "sbx"},
