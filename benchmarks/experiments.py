@@ -159,7 +159,56 @@ def load_cells(out):
     cells = [json.load(open(os.path.join(d, f))) for f in sorted(os.listdir(d)) if f.endswith(".json")]
     if not cells:
         raise SystemExit(f"report: no cells in {d}; run `experiments.py run --out {out}` first")
+    for c in cells:
+        setting = c.get("setting", "recommended")
+        c["method"] = c["algorithm"] if setting == "recommended" else f"{c['algorithm']} ({setting})"
     return cells
+
+
+_TABLES: dict = {}
+
+
+def current_table(env_name: str):
+    """``(low, high)`` of an env as the installed code has them (a grid env name)."""
+    if env_name not in _TABLES:
+        import envs
+
+        env, options = env_config(env_name, "mujoco")
+        options.pop("backend", None)
+        e = envs.make(env, **options)
+        _TABLES[env_name] = (np.asarray(e.low, float), np.asarray(e.high, float))
+    return _TABLES[env_name]
+
+
+def rescore(cell) -> None:
+    """Score the cell's final population again under the env's current normalisation table.
+
+    The scored set is recomputed from the stored objectives (unique valid MP-non-dominated
+    members, SPEC §6); the consensus keeps the members the run negotiated. When the table has
+    not changed since the run, this reproduces the run's own numbers."""
+    import jax.numpy as jnp
+
+    from mppn_jax import dominance, metrics
+
+    low, high = current_table(cell["env"])
+    cell["table_changed"] = not (np.allclose(low, cell.get("low", low)) and np.allclose(high, cell.get("high", high)))
+    if not cell["table_changed"]:
+        return
+    partition = tuple(tuple(p) for p in cell["partition"])
+    weights = jnp.asarray(1.0 - np.broadcast_to(np.asarray(cell["config"]["epsilon_init"], float), (len(partition),)),
+                          jnp.float32)
+    fit = np.asarray(cell["fitness"], float)
+    valid = np.asarray(cell["valid"], bool) & np.all(np.isfinite(fit), axis=1)
+    g = jnp.asarray(np.where(valid[:, None], (fit - low) / (high - low), 0.0), jnp.float32)
+    nd = dominance.mp_nondominated(g, partition, jnp.asarray(valid))
+    front = nd & ~dominance.duplicates(g, nd, cell["config"]["duplicate_tol"])
+    m = metrics.party_front_metrics(g, front, partition, weights)
+    front_obj = np.asarray(cell["front_objectives"], float).reshape(-1, fit.shape[1])
+    cg = jnp.asarray((front_obj[cell.get("consensus_indices", [])] - low) / (high - low), jnp.float32).reshape(-1, fit.shape[1])
+    cm = metrics.party_front_metrics(cg, None, partition, weights)
+    cell.update(mphv=float(m["mphv"]), mpsp=float(m["mpsp"]), hv=np.asarray(m["hv"]).tolist(),
+                jain=float(metrics.adjusted_jain(m["hv"], cell["config"]["jain_alpha"])),
+                front_size=int(jnp.sum(front)), consensus_mphv=float(cm["mphv"]) if len(cg) else 0.0)
 
 
 def _ms(values, digits=3):
@@ -176,27 +225,31 @@ def _table(title, rows, header):
 
 
 def write_csv(cells, path):
-    cols = ["env", "algorithm", "seed", "preset", "mphv", "mpsp", "jain", "front_size", "front_fraction",
-            "archive_fraction", "flops_per_run", "compile_s", "run_s"]
+    cols = ["env", "algorithm", "setting", "seed", "preset", "mphv", "mpsp", "jain", "front_size", "consensus_size",
+            "consensus_mphv", "front_fraction", "consensus_fraction", "archive_fraction", "env_steps",
+            "flops_per_run", "compile_s", "run_s"]
     with open(path + ".tmp", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(cols + ["hv", "epsilon"])
+        w.writerow(cols + ["hv", "epsilon", "front_max"])
         for c in cells:
-            w.writerow([c.get(k) for k in cols] + [json.dumps(c["hv"]), json.dumps(c["epsilon"])])
+            w.writerow([c.get(k) for k in cols] + [json.dumps(c["hv"]), json.dumps(c["epsilon"]),
+                                                   json.dumps(c.get("front_max"))])
     os.replace(path + ".tmp", path)
 
 
-def wilcoxon_rows(cells, envs_, algs):
+def wilcoxon_rows(cells, envs_, methods, base_method="mppn"):
     from scipy.stats import wilcoxon
 
     rows = []
     for env in envs_:
-        base = {c["seed"]: c for c in cells if c["env"] == env and c["algorithm"] == "mppn"}
-        for alg in algs:
-            if alg == "mppn":
+        base = {c["seed"]: c for c in cells if c["env"] == env and c["method"] == base_method}
+        for alg in methods:
+            if alg == base_method:
                 continue
-            other = {c["seed"]: c for c in cells if c["env"] == env and c["algorithm"] == alg}
+            other = {c["seed"]: c for c in cells if c["env"] == env and c["method"] == alg}
             seeds = sorted(set(base) & set(other))
+            if not seeds:
+                continue
             for metric in ("mphv", "mpsp"):
                 a = np.array([base[s][metric] for s in seeds])
                 b = np.array([other[s][metric] for s in seeds])
@@ -205,11 +258,11 @@ def wilcoxon_rows(cells, envs_, algs):
                 else:
                     p = f"{wilcoxon(a, b).pvalue:.3g}"
                 wins = int(np.sum(a > b)) if metric == "mphv" else int(np.sum(a < b))
-                rows.append([env, f"mppn vs {alg}", metric, len(seeds), wins, p])
+                rows.append([env, f"{base_method} vs {alg}", metric, len(seeds), wins, p])
     return rows
 
 
-def figures(cells, envs_, algs, out):
+def figures(cells, envs_, methods, out):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -218,22 +271,30 @@ def figures(cells, envs_, algs, out):
     paths = []
     for env in envs_:
         fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
-        for alg in algs:
-            sel = [c for c in cells if c["env"] == env and c["algorithm"] == alg]
+        for alg in methods:
+            sel = [c for c in cells if c["env"] == env and c["method"] == alg]
             if not sel:
                 continue
-            for ax, metric in zip(axes[:2], ("mphv", "mpsp")):
+            for ax, metric in zip(axes[:2], ("mphv", "consensus_mphv")):
+                if metric not in sel[0]["history"]:
+                    continue
                 h = np.array([c["history"][metric] for c in sel], float)  # (seeds, G)
                 g = np.arange(1, h.shape[1] + 1)
-                ax.plot(g, h.mean(0), label=alg)
-                ax.fill_between(g, h.mean(0) - h.std(0), h.mean(0) + h.std(0), alpha=0.2)
-                ax.set_title(f"{env}: {metric.upper()}")
-                ax.set_xlabel("generation")
+                steps = sel[0].get("env_steps")
+                # Env steps after generation g: the initial evaluation(s) (two with obs_norm: a
+                # calibration rollout first), then N·E·T per generation.
+                init_evals = 2 if sel[0]["config"].get("obs_norm") else 1
+                x = (g + init_evals) * steps / (h.shape[1] + init_evals) if steps else g
+                ax.plot(x, h.mean(0), label=alg)
+                ax.fill_between(x, h.mean(0) - h.std(0), h.mean(0) + h.std(0), alpha=0.2)
+                ax.set_title(f"{env}: {'MPHV of front' if metric == 'mphv' else 'MPHV of consensus'}")
+                ax.set_xlabel("env steps" if steps else "generation")
             eps = np.array(sel[0]["history"].get("epsilon", []), float)
             if alg == "mppn" and eps.size:
                 for k in range(eps.shape[1]):
                     axes[2].plot(np.arange(1, len(eps) + 1), eps[:, k], label=f"ε {sel[0]['party_names'][k]}")
         axes[2].set_title(f"{env}: ε (mppn, seed {min(c['seed'] for c in cells if c['env'] == env)})")
+        axes[2].set_xlabel("generation")
         for ax in axes:
             ax.legend(fontsize=7)
         fig.tight_layout()
@@ -243,19 +304,21 @@ def figures(cells, envs_, algs, out):
 
         first = [c for c in cells if c["env"] == env]
         parts = first[0]["partition"]
-        fig, axes = plt.subplots(len(algs), len(parts), figsize=(4.2 * len(parts), 3.4 * len(algs)), squeeze=False)
-        for i, alg in enumerate(algs):
-            sel = sorted((c for c in cells if c["env"] == env and c["algorithm"] == alg), key=lambda c: c["seed"])
-            if not sel:
-                continue
+        shown = [a for a in methods if any(c["env"] == env and c["method"] == a for c in cells)]
+        fig, axes = plt.subplots(len(shown), len(parts), figsize=(4.2 * len(parts), 3.4 * len(shown)), squeeze=False)
+        for i, alg in enumerate(shown):
+            sel = sorted((c for c in cells if c["env"] == env and c["method"] == alg), key=lambda c: c["seed"])
             c = sel[0]
             fit, valid = np.array(c["fitness"], float), np.array(c["valid"], bool)
             front = np.array(c["front_objectives"], float).reshape(-1, fit.shape[1])
+            cons = front[c.get("consensus_indices", [])]
             for k, p in enumerate(parts):
                 ax = axes[i, k]
                 x, y = p[0], p[1] if len(p) > 1 else p[0]
-                ax.scatter(fit[valid, x], fit[valid, y], s=10, c="0.6", label="population")
-                ax.scatter(front[:, x], front[:, y], s=22, c="C3", label="negotiated front")
+                ax.scatter(fit[valid, x], fit[valid, y], s=10, c="0.75", label="population")
+                ax.scatter(front[:, x], front[:, y], s=22, c="C0", label="front")
+                ax.scatter(cons[:, x], cons[:, y], s=46, facecolors="none", edgecolors="C3", linewidths=1.3,
+                           label="consensus")
                 ax.set_xlabel(c["objective_names"][x])
                 ax.set_ylabel(c["objective_names"][y])
                 ax.set_title(f"{alg} (seed {c['seed']}): {c['party_names'][k]}", fontsize=9)
@@ -269,42 +332,54 @@ def figures(cells, envs_, algs, out):
 
 def cmd_report(args) -> None:
     cells = load_cells(args.out)
+    for c in cells:
+        rescore(c)
     out = os.path.join(args.out, "report")
     os.makedirs(out, exist_ok=True)
     write_csv(cells, os.path.join(out, "cells.csv"))
     envs_ = list(dict.fromkeys(c["env"] for c in cells))
-    algs = list(dict.fromkeys(c["algorithm"] for c in cells))
-    pick = lambda env, alg, k: [c[k] for c in cells if c["env"] == env and c["algorithm"] == alg]  # noqa: E731
-    cfg = cells[0]["config"]
+    methods = sorted(dict.fromkeys(c["method"] for c in cells), key=lambda m: (m != "mppn", m))
+    pick = lambda env, alg, k: [c.get(k) for c in cells if c["env"] == env and c["method"] == alg]  # noqa: E731
     seeds = sorted({c["seed"] for c in cells})
+    presets = sorted({str(c.get("preset")) for c in cells})
+    changed = sorted({c["env"] for c in cells if c.get("table_changed")})
     md = [f"# Experiment report: `{args.out}`", "",
-          f"Preset `{cells[0].get('preset')}`: N = {cfg['population_size']}, G = {cfg['generations']}, "
-          f"T = {cfg['horizon'] or 'env default'}; seeds {seeds}; {len(cells)} cells. "
-          f"MPHV / MPSP of the negotiated front, weights 1 − ε_init (SPEC §7).", ""]
-    md.append(_table("MPHV (Table 1 style, mean ± std over seeds)",
-                     [[e] + [_ms(pick(e, a, "mphv")) for a in algs] for e in envs_], ["env"] + algs))
-    md.append(_table("MPSP (lower = more even spacing)",
-                     [[e] + [_ms(pick(e, a, "mpsp")) for a in algs] for e in envs_], ["env"] + algs))
+          f"Presets {presets}; seeds {seeds}; {len(cells)} cells. Headline MPHV / MPSP score `front`, the unique "
+          "valid MP-non-dominated members of the final population (SPEC §6–§7, revision 2), weights 1 − ε_init; "
+          "the consensus (front members every party accepts at the final ε) is reported beside it. "
+          + (f"Re-scored under the current normalisation tables: {changed}." if changed else ""), ""]
+
+    def both(e, a):
+        return f"{_ms(pick(e, a, 'mphv'))} (consensus {_ms(pick(e, a, 'consensus_mphv'))})"
+
+    md.append(_table("MPHV of the front, consensus MPHV beside it (Table 1 style, mean ± std over seeds)",
+                     [[e] + [both(e, a) for a in methods] for e in envs_], ["env"] + methods))
+    md.append(_table("MPSP of the front (lower = more even spacing)",
+                     [[e] + [_ms(pick(e, a, "mpsp")) for a in methods] for e in envs_], ["env"] + methods))
+    md.append(_table("Front size / consensus size",
+                     [[e] + [f"{_ms(pick(e, a, 'front_size'))} / {_ms(pick(e, a, 'consensus_size'))}" for a in methods]
+                      for e in envs_], ["env"] + methods))
     ftn = [e for e in envs_ if any(c["true_front_mphv"] for c in cells if c["env"] == e)]
     if ftn:
         rows = []
         for e in ftn:
             true = next(c["true_front_mphv"] for c in cells if c["env"] == e)
-            rows.append([e, f"{true:.2f}"] + [f"{_ms(pick(e, a, 'front_fraction'))} (archive {_ms(pick(e, a, 'archive_fraction'))})"
-                                              for a in algs])
+            rows.append([e, f"{true:.2f}"] + [
+                f"{_ms(pick(e, a, 'front_fraction'))} (consensus {_ms(pick(e, a, 'consensus_fraction'))}, "
+                f"archive {_ms(pick(e, a, 'archive_fraction'))})" for a in methods])
         md.append(_table("MP-FTN: MPHV as a fraction of the true front's (Table 2 style)", rows,
-                         ["env", "true-front MPHV"] + algs))
-    md.append(_table("Adjusted Jain index over the parties' HVs (Table 4 style)",
-                     [[e] + [_ms(pick(e, a, "jain")) for a in algs] for e in envs_], ["env"] + algs))
+                         ["env", "true-front MPHV"] + methods))
+    md.append(_table("Adjusted Jain index over the parties' HVs of the front (Table 4 style)",
+                     [[e] + [_ms(pick(e, a, "jain")) for a in methods] for e in envs_], ["env"] + methods))
     md.append(_table("FLOPs per run (Table 6 style; XLA cost analysis × generations)",
-                     [[e] + [_ms(pick(e, a, "flops_per_run")) for a in algs] for e in envs_], ["env"] + algs))
-    if "mppn" in algs and len(algs) > 1:
+                     [[e] + [_ms(pick(e, a, "flops_per_run")) for a in methods] for e in envs_], ["env"] + methods))
+    if "mppn" in methods and len(methods) > 1:
         md.append(_table("Wilcoxon signed-rank tests, mppn vs each method, paired by seed (Table 7 style; "
                          "wins = seeds where mppn is better: higher MPHV, lower MPSP)",
-                         wilcoxon_rows(cells, envs_, algs), ["env", "pair", "metric", "seeds", "mppn wins", "p"]))
+                         wilcoxon_rows(cells, envs_, methods), ["env", "pair", "metric", "seeds", "mppn wins", "p"]))
     md.append(_table("Wall time per cell (s, compile + run)",
-                     [[e] + [_ms(pick(e, a, "wall_s")) for a in algs] for e in envs_], ["env"] + algs))
-    paths = figures(cells, envs_, algs, out)
+                     [[e] + [_ms(pick(e, a, "wall_s")) for a in methods] for e in envs_], ["env"] + methods))
+    paths = figures(cells, envs_, methods, out)
     md += ["## Figures", ""] + [f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in paths]
     text = "\n".join(md) + "\n"
     with open(os.path.join(out, "report.md.tmp"), "w") as fh:

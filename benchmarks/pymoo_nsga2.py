@@ -5,11 +5,11 @@ jitted, with the project's policy): pymoo's ``NSGA2`` with its defaults (binary 
 ``SBX(eta=15, prob=0.9)``, ``PM(eta=20)``, duplicate elimination) in the box ``|θ| <= 1``,
 started from the project's own initial population (the policy initialiser's draws), and the
 project's ``algorithm="nsga2"`` (the same ranking: non-dominated sorting + crowding over all
-objectives) with the variation and policy settings named by ``--setting``. Both see
+objectives) with the variation and policy settings named by ``--settings``. Both see
 ``generations + 1`` population evaluations of N members (pymoo's first generation is the
 initial population), i.e. the same env steps. pymoo cannot carry observation statistics, so
-its rollout uses raw observations; the project's run uses its recommended settings unless
-``--setting paper``.
+its rollout uses raw observations; the project's runs use the settings named by ``--settings``
+(``recommended``: the env family's defaults; any name of ``experiments.SETTINGS``).
 
 Reported on the final population: the best episode-mean forward speed, and the hypervolume of
 all M normalised objectives (the env's low/high table, reference 0, moocore).
@@ -79,7 +79,8 @@ def main(argv=None):
     ap.add_argument("--population-size", type=int, default=64)
     ap.add_argument("--generations", type=int, default=50)
     ap.add_argument("--horizon", type=int, default=1000)
-    ap.add_argument("--setting", default="recommended", choices=sorted(SETTINGS))
+    ap.add_argument("--settings", nargs="+", default=["recommended"], choices=sorted(SETTINGS),
+                    help="the project's settings to compare (pymoo runs once per seed)")
     ap.add_argument("--box", type=float, default=1.0, help="pymoo's bounds |θ| <= box")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -87,36 +88,34 @@ def main(argv=None):
     from mppn_jax import Config, evolve
     from mppn_jax.evolve import versions
 
-    base = Config(env=args.env, env_options={"backend": "mujoco"}, algorithm="nsga2",
-                  population_size=args.population_size, generations=args.generations, horizon=args.horizon,
-                  progress=False, **SETTINGS[args.setting])
     runs = []
     for seed in args.seeds:
-        t0 = time.perf_counter()
-        r = evolve(base.replace(seed=seed))
-        ours_s = time.perf_counter() - t0
-        names = list(r.problem.objective_names)
-        fwd = names.index("forward_speed")
-        low, high = np.asarray(r.problem.low, float), np.asarray(r.problem.high, float)
+        row = {"seed": seed}
+        for setting in args.settings:
+            config = Config(env=args.env, env_options={"backend": "mujoco"}, algorithm="nsga2", seed=seed,
+                            population_size=args.population_size, generations=args.generations,
+                            horizon=args.horizon, progress=False, **SETTINGS[setting])
+            t0 = time.perf_counter()
+            r = evolve(config)
+            names = list(r.problem.objective_names)
+            fwd = names.index("forward_speed")
+            low, high = np.asarray(r.problem.low, float), np.asarray(r.problem.high, float)
+            row[setting] = {"config": r.config.to_dict(), "best_forward_speed": float(np.nanmax(r.fitness[:, fwd])),
+                            "hv": normalised_hv(r.fitness, low, high), "env_steps": r.final["env_steps"],
+                            "wall_s": time.perf_counter() - t0}
         problem, f_pymoo, evals, pymoo_s = run_pymoo(r.config, seed, args.generations, args.box)
-        steps = lambda members: members * args.horizon  # noqa: E731
-        runs.append({
-            "seed": seed,
-            "ours": {"config": r.config.to_dict(), "best_forward_speed": float(np.nanmax(r.fitness[:, fwd])),
-                     "hv": normalised_hv(r.fitness, low, high),
-                     "env_steps": steps((args.generations + 1) * args.population_size), "wall_s": ours_s},
-            "pymoo": {"best_forward_speed": float(np.nanmax(f_pymoo[:, fwd])), "hv": normalised_hv(f_pymoo, low, high),
-                      "env_steps": steps(evals), "wall_s": pymoo_s, "policy": problem.info.get("policy"),
-                      "obs_norm": False, "box": args.box},
-        })
-        print(json.dumps({"seed": seed, "ours": {k: runs[-1]["ours"][k] for k in ("best_forward_speed", "hv")},
-                          "pymoo": {k: runs[-1]["pymoo"][k] for k in ("best_forward_speed", "hv")}}), flush=True)
-    summary = {
-        who: {k: float(np.mean([r[who][k] for r in runs])) for k in ("best_forward_speed", "hv")} for who in ("ours", "pymoo")
-    }
-    summary["ours_wins"] = {k: int(sum(r["ours"][k] >= r["pymoo"][k] for r in runs)) for k in ("best_forward_speed", "hv")}
+        row["pymoo"] = {"best_forward_speed": float(np.nanmax(f_pymoo[:, fwd])), "hv": normalised_hv(f_pymoo, low, high),
+                        "env_steps": evals * args.horizon, "wall_s": pymoo_s, "policy": problem.info.get("policy"),
+                        "obs_norm": False, "box": args.box}
+        runs.append(row)
+        print(json.dumps({who: {k: row[who][k] for k in ("best_forward_speed", "hv")} for who in args.settings + ["pymoo"]}),
+              flush=True)
+    summary = {who: {k: float(np.mean([r[who][k] for r in runs])) for k in ("best_forward_speed", "hv")}
+               for who in args.settings + ["pymoo"]}
+    summary["wins_over_pymoo"] = {s: {k: int(sum(r[s][k] >= r["pymoo"][k] for r in runs)) for k in ("best_forward_speed", "hv")}
+                                  for s in args.settings}
     doc = {"benchmark": "pymoo_nsga2", "env": args.env, "population_size": args.population_size,
-           "generations": args.generations, "horizon": args.horizon, "setting": args.setting,
+           "generations": args.generations, "horizon": args.horizon, "settings": args.settings,
            "summary": summary, "runs": runs, "versions": versions()}
     text = json.dumps(doc, indent=2)
     print(text)

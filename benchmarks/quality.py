@@ -74,9 +74,17 @@ def reevaluate(cell, k: int) -> dict:
     names = cell["objective_names"]
     fwd = names.index("forward_speed") if "forward_speed" in names else 0
     best = int(np.argmax(stored[:, fwd]))
+    low, high = np.asarray(cell["low"], float), np.asarray(cell["high"], float)
+    weights = 1.0 - np.broadcast_to(np.asarray(cell["config"]["epsilon_init"], float), (len(cell["partition"]),))
+    still = mp_nondominated(mean, cell["partition"])
     return {
         "episodes": k,
         "members": int(len(stored)),
+        # MPHV of the front as stored and as re-evaluated (the mean of k fresh episodes), and the
+        # share of front members that are still MP-non-dominated among the re-evaluated front.
+        "mphv_stored": mphv(stored, low, high, cell["partition"], weights),
+        "mphv_reevaluated": mphv(mean, low, high, cell["partition"], weights),
+        "front_still_nondominated": float(still.mean()),
         # |stored - re-evaluated mean| per objective, averaged over the front, raw and as a
         # fraction of the normalisation range; and the episode-to-episode std.
         "mean_abs_error": dict(zip(names, np.abs(stored - mean).mean(0).round(5).tolist())),
@@ -87,6 +95,24 @@ def reevaluate(cell, k: int) -> dict:
         "best_forward_speed_reevaluated_min": float(runs[:, best, fwd].min()),
         "front_best_reevaluated": float(mean[:, fwd].max()),
     }
+
+
+def mp_nondominated(f, partition) -> np.ndarray:
+    """Rows of ``f`` that no other row Pareto-dominates in every party (maximised)."""
+    keep = np.ones(len(f), bool)
+    for i in range(len(f)):
+        for j in range(len(f)):
+            if i != j and all(np.all(f[j, p] >= f[i, p]) and np.any(f[j, p] > f[i, p]) for p in partition):
+                keep[i] = False
+                break
+    return keep
+
+
+def mphv(f, low, high, partition, weights) -> float:
+    import moocore
+
+    g = np.maximum((f - low) / (high - low), 0.0)
+    return float(sum(w * moocore.hypervolume(-g[:, p], ref=np.zeros(len(p))) for w, p in zip(weights, partition)))
 
 
 def summarise(cell, reeval_k: int) -> dict:

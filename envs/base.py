@@ -73,6 +73,10 @@ class Env:
         default_horizon: horizon used when the config does not set one.
         aggregation: ``"mean"`` or ``"sum"`` (see module docstring).
         report_raw_units: whether HV-type metrics are reported in raw objective units.
+        recommended: the env family's defaults for the ``Config`` fields that are ``None``
+            (``policy``, ``obs_norm``, ``variation``, ``F``, ``CR``, ``sigma``), chosen from
+            measurements (README, "Defaults per env family"); what is not named here takes the
+            paper's settings.
     """
 
     name: str = "env"
@@ -83,6 +87,7 @@ class Env:
     default_horizon: int = 100
     aggregation: str = "mean"
     report_raw_units: bool = False
+    recommended: Dict[str, Any] = {}
 
     def reset(self, key: jax.Array) -> State:
         raise NotImplementedError

@@ -34,19 +34,9 @@ objective| = 0.09 / 0.18; for ``iterations = 1`` 0.42 / 32 and 0.21 / 1.06; ``it
 gave the XML defaults' results on the 5 MJX-vs-C episodes above. MJX with the tuned settings
 tracks MuJoCo C with the same settings over 20 steps (``tests/test_mujoco_envs.py``).
 
-Normalisation (episode means, T = 1000; measured with the zero-action policy and 64 random
-2×64 MLP policies from the Glorot initialiser, with the earlier ``iterations = 2``; rounded outward):
-
-====================  =====  =====  =========================================================
-objective             low    high   how
-====================  =====  =====  =========================================================
-forward_speed         0.0    10.0   zero action 0.001, random 0.22–1.24; high: a round value
-                                    above the v4 cheetah's trained speeds (not yet reached by
-                                    our runs)
-vertical_speed        -1.0   0.0    random −0.79 … −0.25; zero action −0.002
-energy                -0.6   0.0    analytic: −α·6 at saturated actions; random −0.25 … −0.11
-height_deviation      -0.5   0.0    random −0.46 … −0.04; zero action −0.086
-====================  =====  =====  =========================================================
+Normalisation (episode means, T = 1000): see ``NORMALISATION`` in ``envs/mujoco_base.py`` for
+the procedure (``benchmarks/normalisation.py``) and README / docs/envs.md for the measured
+values behind each entry.
 """
 
 from __future__ import annotations
@@ -68,10 +58,10 @@ class HalfCheetah(MujocoEnv):
     alpha = 0.1
     party_names = ("efficiency", "safety")
     objectives = (
-        ObjectiveSpec("forward_speed", party=0, low=0.0, high=10.0),
-        ObjectiveSpec("vertical_speed", party=0, low=-1.0, high=0.0),
-        ObjectiveSpec("energy", party=1, low=-0.6, high=0.0),
-        ObjectiveSpec("height_deviation", party=1, low=-0.5, high=0.0),
+        ObjectiveSpec("forward_speed", party=0, low=0.0, high=3.4),
+        ObjectiveSpec("vertical_speed", party=0, low=-1.3, high=0.0),
+        ObjectiveSpec("energy", party=1, low=-0.59, high=0.0),
+        ObjectiveSpec("height_deviation", party=1, low=-0.6, high=0.0),
     )
 
     def setup(self):

@@ -36,6 +36,20 @@ from envs.base import Env, State
 from envs.mjx_unroll import unroll_small_ops
 
 BACKENDS = ("mjx", "mujoco")
+
+# The MP-MuJoCo envs' defaults for the Config fields left at None, chosen from the variation
+# sweep (docs/results.md, "Choosing the defaults"): on MP-HalfCheetah at 3.26 M env steps,
+# observation normalisation raised the front's MPHV under both mppn and nsga2, and DE at the
+# paper's F = 0.5, CR = 0.9 gave mppn its highest MPHV (SBX + PM suits nsga2 but starved mppn).
+LOCOMOTION_DEFAULTS = {"policy": "mlp", "obs_norm": True, "variation": "de", "F": 0.5, "CR": 0.9}
+
+# How every MP-MuJoCo ``low`` / ``high`` is measured (benchmarks/normalisation.py):
+# ``low`` = the worst episode mean (T = 1000, reset key 0) over the zero action and 64 random
+# policies of each class (2x64 MLP and linear, raw observations); ``high`` = the best value any
+# paper-budget run (N = 64, G = 300, T = 1000) reached, or, until such runs exist for an env,
+# the earlier measured table; both rounded outward on a grid of 1/10 of the leading digit of
+# high - low, and a cost's high is 0. Values and sources: docs/envs.md.
+NORMALISATION = "benchmarks/normalisation.py"
 SOLVER_FIELDS = ("iterations", "ls_iterations", "timestep", "solver", "cone", "integrator", "tolerance", "ls_tolerance")
 
 
@@ -145,6 +159,7 @@ class MujocoEnv(Env):
     aggregation = "mean"
     physics_fields = ("qpos", "qvel")
     rne_postconstraint = False
+    recommended = LOCOMOTION_DEFAULTS
 
     def __init__(self, solver_options: Optional[Dict[str, Any]] = None, backend: str = "mjx",
                  nthread: Optional[int] = None, native_call: str = "auto"):

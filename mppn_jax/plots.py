@@ -17,7 +17,7 @@ def _pyplot():
 
 
 def plot_fronts(result, path: str) -> None:
-    """One panel per party: population (grey), archive (blue), negotiated front (red), true front."""
+    """One panel per party: population (grey), archive (blue), front (red), consensus (ringed), true front."""
     plt = _pyplot()
     p = result.problem
     k = len(p.partition)
@@ -30,7 +30,9 @@ def plot_fronts(result, path: str) -> None:
         layers = [
             (result.fitness[result.valid], dict(c="0.7", s=10, label="population")),
             (result.archive_objectives, dict(c="tab:blue", s=8, alpha=0.5, label="archive")),
-            (result.front_objectives, dict(c="tab:red", s=26, label="negotiated front")),
+            (result.front_objectives, dict(c="tab:red", s=26, label="front")),
+            (result.consensus_objectives, dict(facecolors="none", edgecolors="k", s=70, linewidths=1.2,
+                                                label="consensus")),
         ]
         if p.true_front is not None:
             layers.insert(0, (np.asarray(p.true_front), dict(c="k", marker="x", s=14, alpha=0.5, label="true front")))
@@ -59,8 +61,11 @@ def plot_history(result, path: str) -> None:
     h = result.history
     gens = np.arange(1, len(h["mphv"]) + 1)
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
-    axes[0].plot(gens, h["mphv"], c="tab:red")
-    axes[0].set_title("MPHV of the negotiated front")
+    axes[0].plot(gens, h["mphv"], c="tab:red", label="front")
+    if "consensus_mphv" in h:
+        axes[0].plot(gens, h["consensus_mphv"], c="k", ls="--", label="consensus")
+    axes[0].set_title("MPHV")
+    axes[0].legend(fontsize=8)
     eps = np.atleast_2d(h["epsilon"])
     for k in range(eps.shape[1]):
         name = result.problem.party_names[k] if k < len(result.problem.party_names) else f"party {k}"
@@ -68,7 +73,9 @@ def plot_history(result, path: str) -> None:
     axes[1].set_title("negotiation tolerance ε")
     axes[1].legend(fontsize=8)
     axes[2].plot(gens, h["joint_size"], c="tab:green", label="|F_joint| (over C)")
-    axes[2].plot(gens, h["front_size"], c="tab:purple", label="negotiated front size")
+    axes[2].plot(gens, h["front_size"], c="tab:purple", label="front size")
+    if "consensus_size" in h:
+        axes[2].plot(gens, h["consensus_size"], c="k", ls="--", label="consensus size")
     axes[2].set_title("set sizes")
     axes[2].legend(fontsize=8)
     for ax in axes:
