@@ -57,7 +57,7 @@ def measure_low(env_name: str, horizon: int, members: int) -> dict:
             "installed_low": np.asarray(problem.low, float), "installed_high": np.asarray(problem.high, float)}
 
 
-def best_reached(env_name: str, cell_dirs) -> np.ndarray | None:
+def best_reached(env_name: str, cell_dirs, presets=("paper",)) -> np.ndarray | None:
     best = None
     for d in cell_dirs:
         d = os.path.join(d, "cells") if os.path.isdir(os.path.join(d, "cells")) else d
@@ -65,7 +65,7 @@ def best_reached(env_name: str, cell_dirs) -> np.ndarray | None:
             if not f.endswith(".json"):
                 continue
             c = json.load(open(os.path.join(d, f)))
-            if c["env"] != env_name or c.get("preset") != "paper":
+            if c["env"] != env_name or c.get("preset") not in presets:
                 continue
             fit = np.asarray(c["fitness"], float)
             fit = fit[np.all(np.isfinite(fit), axis=1)]
@@ -91,6 +91,8 @@ def main(argv=None):
     ap.add_argument("--cells", nargs="*", default=[], help="experiments.py output folders with paper-budget cells")
     ap.add_argument("--horizon", type=int, default=1000)
     ap.add_argument("--members", type=int, default=64)
+    ap.add_argument("--presets", nargs="+", default=["paper"],
+                    help="budget presets whose cells count for high (the procedure: paper)")
     ap.add_argument("--low-from", metavar="JSON", help="reuse the low measurements of an earlier run's JSON")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -107,7 +109,7 @@ def main(argv=None):
                  "installed_high": np.array([r["installed"][1] for r in rows])}
         else:
             m = measure_low(env_name, args.horizon, args.members)
-        best = best_reached(env_name, args.cells) if args.cells else None
+        best = best_reached(env_name, args.cells, tuple(args.presets)) if args.cells else None
         rows = []
         for i, name in enumerate(m["names"]):
             high_src = float(best[i]) if best is not None else float(m["installed_high"][i])
@@ -119,7 +121,7 @@ def main(argv=None):
                          "installed": [float(m["installed_low"][i]), float(m["installed_high"][i])]})
         tables[env_name] = rows
         print(json.dumps({env_name: [(r["objective"], r["low"], r["high"]) for r in rows]}), flush=True)
-    doc = {"benchmark": "normalisation", "horizon": args.horizon, "members": args.members,
+    doc = {"benchmark": "normalisation", "horizon": args.horizon, "members": args.members, "presets": args.presets,
            "cells": [os.path.abspath(c) for c in args.cells], "tables": tables, "versions": versions()}
     print(json.dumps(doc, indent=2))
     if args.out:

@@ -127,6 +127,10 @@ class CargoRobotEnv(Env):
     default_horizon = HORIZON
     aggregation = "mean"
     report_raw_units = False
+    # Measured at N = 64, G = 300, 3 seeds (docs/results.md, "Choosing the defaults"): mppn's
+    # front MPHV 0.641 with observation normalisation and DE against 0.622 with the paper's
+    # settings, and best speeds 0.68-1.56 against 0.56-1.45.
+    recommended = {"policy": "mlp", "obs_norm": True, "variation": "de", "F": 0.5, "CR": 0.9}
 
     def _obs(self, d) -> jax.Array:
         phase = ROAD_FREQ * d["x"]

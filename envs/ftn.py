@@ -87,6 +87,10 @@ class FruitTreeEnv(Env):
     num_actions = 2
     aggregation = "sum"
     report_raw_units = True
+    # The paper's settings (measured at d = 7, N = 64, G = 300, 3 seeds: mppn's front MPHV 227
+    # with them, 211 with observation normalisation, whose running statistics of a one-hot
+    # position help nothing; docs/results.md, "Choosing the defaults").
+    recommended = {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.5, "CR": 0.9}
 
     def __init__(self, depth: int = 6, gamma: float = 0.99):
         _check_depth(depth)

@@ -81,7 +81,9 @@ def merge_rows(stats: ObsStats, include: jax.Array) -> ObsStats:
     """Merge a batch of statistics (leading axis ``n``) into one, skipping excluded rows.
 
     A row is also skipped when any of its numbers is non-finite (a diverged rollout), so a bad
-    member can never poison the normaliser.
+    member can never poison the normaliser. The rows are folded in one at a time, in index
+    order (a ``lax.scan``): a reduction XLA could split over devices would sum in another
+    order on two devices than on one, and the run's results would depend on the device count.
 
     Args:
         stats: ``count (n,)``, ``mean (n, o)``, ``m2 (n, o)``.
@@ -91,24 +93,28 @@ def merge_rows(stats: ObsStats, include: jax.Array) -> ObsStats:
         One ``ObsStats``.
     """
     finite = jnp.isfinite(stats.count) & jnp.all(jnp.isfinite(stats.mean), -1) & jnp.all(jnp.isfinite(stats.m2), -1)
-    w = jnp.where(include & finite, stats.count, 0.0)  # (n,)
-    mean_in = jnp.where((w > 0)[:, None], stats.mean, 0.0)  # (n, o)
-    m2_in = jnp.where((w > 0)[:, None], stats.m2, 0.0)  # (n, o)
-    count = jnp.sum(w)
-    mean = jnp.sum(w[:, None] * mean_in, axis=0) / jnp.maximum(count, 1.0)  # (o,)
-    dev = mean_in - mean[None, :]
-    m2 = jnp.sum(m2_in, axis=0) + jnp.sum(w[:, None] * dev * dev, axis=0)
-    return ObsStats(count, mean, m2)
+    use = include & finite & (stats.count > 0)  # (n,)
+
+    def fold(acc, row):
+        s, ok = row
+        return jax.tree_util.tree_map(lambda new, old: jnp.where(ok, new, old), merge(acc, s), acc), None
+
+    out, _ = jax.lax.scan(fold, empty(stats.mean.shape[-1]), (stats, use))
+    return out
 
 
 def normaliser(stats: ObsStats) -> Normaliser:
     """``(μ, σ)`` from statistics: the identity while no observation has been seen."""
+    # The barriers keep XLA from fusing these few floats into their consumers, where it
+    # rewrites divisions and square roots differently depending on how the population is split
+    # over devices (measured: 1-ulp differences in σ between one and two devices).
+    stats = jax.lax.optimization_barrier(stats)
     seen = stats.count > 0
     var = stats.m2 / jnp.maximum(stats.count, 1.0)
     std = jnp.sqrt(jnp.maximum(var, 0.0))
     std = jnp.where(seen & (std >= MIN_STD), std, 1.0)
     mean = jnp.where(seen, stats.mean, 0.0)
-    return Normaliser(mean, std)
+    return Normaliser(*jax.lax.optimization_barrier((mean, std)))
 
 
 def identity(obs_size: int, batch: int) -> Normaliser:
@@ -117,5 +123,9 @@ def identity(obs_size: int, batch: int) -> Normaliser:
 
 
 def apply(norm: Normaliser, obs: jax.Array) -> jax.Array:
-    """``clip((obs − μ) / σ, −5, 5)``."""
-    return jnp.clip((obs - norm.mean) / norm.std, -CLIP, CLIP)
+    """``clip((obs − μ) / σ, −5, 5)``.
+
+    Written as a product with ``1 / σ``: XLA rewrites a division by a broadcast value into
+    that product where it can see the broadcast (one device) and not where it cannot (the
+    normaliser arriving as a shard), and the two round differently."""
+    return jnp.clip((obs - norm.mean) * (1.0 / norm.std), -CLIP, CLIP)

@@ -1,7 +1,8 @@
 """1 device and 2 (forced host) devices give the same results.
 
 Runs in subprocesses because XLA's host device count is fixed when jax starts. Stated
-tolerance: bitwise for the pure-JAX envs; for MJX rollouts XLA partitions the batched
+tolerance: bitwise for the pure-JAX envs, with observation normalisation on (MP-CargoRobot's
+default) and therefore its statistics merged across the devices' members; for MJX rollouts XLA partitions the batched
 contact/constraint math differently per device, and float32 episode means agree to 1e-4.
 """
 
@@ -17,7 +18,7 @@ import numpy as np
 EVOLVE = r"""
 import json, sys, jax
 from mppn_jax import Config, evolve
-r = evolve(Config(env="mp_cargorobot", population_size=8, generations=3, horizon=10,
+r = evolve(Config(env="mp_cargorobot", population_size=8, generations=3, horizon=10,  # obs_norm on (its default)
                   hidden_sizes=(16,), archive_size=16, progress=False))
 print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.tolist(),
                   "population": r.population.tolist(), "mphv": r.history["mphv"].tolist()}))
