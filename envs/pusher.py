@@ -101,9 +101,9 @@ class Pusher(MujocoEnv):
     party_names = ("efficiency", "safety")
     objectives = (
         ObjectiveSpec("fingertip_object_distance", party=0, low=-1.5, high=0.0),
-        ObjectiveSpec("object_goal_distance", party=0, low=-1.0, high=0.0),
-        ObjectiveSpec("energy", party=1, low=-2.8, high=0.0),
-        ObjectiveSpec("fingertip_speed", party=1, low=-2.0, high=0.0),
+        ObjectiveSpec("object_goal_distance", party=0, low=-0.5, high=0.0),
+        ObjectiveSpec("energy", party=1, low=-2.3, high=0.0),
+        ObjectiveSpec("fingertip_speed", party=1, low=-1.6, high=0.0),
     )
 
     def setup(self):
