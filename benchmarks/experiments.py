@@ -80,8 +80,10 @@ def cell_config(env_name, algorithm, seed, preset, backend, epsilon_init, settin
     budget = dict(PRESETS[preset])
     if env in ("mp_ftn", "mp_cargorobot"):
         budget["horizon"] = None  # their episodes have a natural length
+    # A setting may override the budget too (e.g. more episodes per member, fewer generations).
+    fields = {**budget, **SETTINGS[setting]}
     return Config(env=env, env_options=options, algorithm=algorithm, seed=seed, progress=False,
-                  epsilon_init=tuple(epsilon_init) if epsilon_init else 0.5, **budget, **SETTINGS[setting])
+                  epsilon_init=tuple(epsilon_init) if epsilon_init else 0.5, **fields)
 
 
 def cell_name(env_name: str, algorithm: str, seed: int, setting: str = "recommended") -> str:
@@ -348,6 +350,25 @@ def cmd_report(args) -> None:
           "valid MP-non-dominated members of the final population (SPEC §6–§7, revision 2), weights 1 − ε_init; "
           "the consensus (front members every party accepts at the final ε) is reported beside it. "
           + (f"Re-scored under the current normalisation tables: {changed}." if changed else ""), ""]
+
+    def best_speed(e, a):
+        out = []
+        for c in cells:
+            if c["env"] == e and c["method"] == a and "forward_speed" in c["objective_names"] and c.get("front_max"):
+                out.append(c["front_max"][c["objective_names"].index("forward_speed")])
+        return out
+
+    long_rows = []
+    for e in envs_:
+        for a in methods:
+            if not pick(e, a, "mphv"):
+                continue
+            long_rows.append([e, a, len(pick(e, a, "mphv")), _ms(pick(e, a, "mphv")), _ms(pick(e, a, "consensus_mphv")),
+                              _ms(best_speed(e, a)), f"{_ms(pick(e, a, 'front_size'))} / {_ms(pick(e, a, 'consensus_size'))}",
+                              _ms(pick(e, a, "env_steps"))])
+    md.append(_table("Per env and method: MPHV of the front and of the consensus, the front's best forward speed "
+                     "(MuJoCo), front / consensus size, env steps", long_rows,
+                     ["env", "method", "seeds", "MPHV", "consensus MPHV", "best forward speed", "sizes", "env steps"]))
 
     def both(e, a):
         return f"{_ms(pick(e, a, 'mphv'))} (consensus {_ms(pick(e, a, 'consensus_mphv'))})"

@@ -48,6 +48,8 @@ geom collide; brax relies on the healthy-termination). With no early termination
 hopper's torso and thigh pass through the floor and it keeps swinging about its foot; this is
 why the zero action still scores ``forward_speed ≈ 0.35`` and ``pitch ≈ −2.0`` over 1000 steps.
 
+The installed ``low`` / ``high`` follow ``NORMALISATION`` in ``envs/mujoco_base.py``
+(values and sources: docs/envs.md). The earlier table, kept for its measurements:
 ``low`` / ``high`` (episode means over T = 1000 steps, reset key 0) were measured once with a
 one-off script (not kept in the repo) on these solver settings: the zero action, 64 random MLP
 policies (``env_problem(env, horizon=1000, hidden_sizes=(64, 64))``, ``problem.init(key, 64)``,

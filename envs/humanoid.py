@@ -56,6 +56,8 @@ same state with the same actions over those 20 steps: max ``|Δqpos|`` 2.5e-3 (b
 (brax's settings: 319; ``iterations = 1``: 333; default fusion emitters: 427). Compile time
 (single env, default flags, 2 shared cores): ``jit(reset)`` 21 s, ``jit(step)`` 24 s.
 
+The installed ``low`` / ``high`` follow ``NORMALISATION`` in ``envs/mujoco_base.py``
+(values and sources: docs/envs.md). The earlier table, kept for its measurements:
 ``low`` / ``high`` (episode means over T = 1000 steps) were measured once with a one-off script
 (not kept in the repo): the zero action, 64 random MLP policies (``env_problem(env,
 horizon=1000, hidden_sizes=(64, 64))``, ``problem.init(key, 64)``, key 0), the constant

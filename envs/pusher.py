@@ -53,6 +53,8 @@ kinematics (a 12-body chain) compiles to pathologically slow code under ``vmap``
 Compile time (single env, default flags, 2 shared cores): ``jit(reset)`` 24 s, ``jit(step)``
 22 s.
 
+The installed ``low`` / ``high`` follow ``NORMALISATION`` in ``envs/mujoco_base.py``
+(values and sources: docs/envs.md). The earlier table, kept for its measurements:
 ``low`` / ``high`` (episode means over T = 1000 steps) were measured once with a one-off script
 (not kept in the repo): the zero action, 64 random MLP policies (``env_problem(env,
 horizon=1000, hidden_sizes=(64, 64))``, ``problem.init(key, 64)``, key 0), 21 constant actions

@@ -48,6 +48,8 @@ uniform-random control steps of ``tests/test_mujoco_envs.py``): MJX (float32) vs
 max ``|Δqpos|`` 8e-15 (8 seeds x 20 steps: at most 6e-6). Compile (2 shared CPU cores): ``jit(reset)``
 12 s, ``jit(step)`` 14 s (21 s / 21 s under heavier load).
 
+The installed ``low`` / ``high`` follow ``NORMALISATION`` in ``envs/mujoco_base.py``
+(values and sources: docs/envs.md). The earlier table, kept for its measurements:
 ``low`` / ``high`` (episode means over T = 1000 steps, reset key 0), measured once with a
 one-off script (not kept in the repo) on these solver settings, as for MP-Hopper: the zero
 action, 64 random MLP policies (``env_problem(env, horizon=1000, hidden_sizes=(64, 64))``), and
