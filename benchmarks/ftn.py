@@ -1,8 +1,10 @@
 """MP-FTN benchmark: ``mppn`` vs ``mpnds`` on depths 5, 6, 7 over several seeds.
 
-Reports, per run, the MPHV of the negotiated front and of the archive as a fraction of the
-true-front MPHV (raw units, weights 1 − ε_init, the convention of the paper's Table 2), MPSP,
-the final ε, compile and run seconds; then mean ± std per (algorithm, depth). Prints JSON.
+Reports, per run, the MPHV of ``front`` (the population's MP-non-dominated set, SPEC §6 rev. 2),
+of the consensus and of the archive as fractions of the true-front MPHV (raw units, weights
+1 − ε_init, the convention of the paper's Table 2), MPSP, the final ε, compile and run seconds;
+then mean ± std per (algorithm, depth). Prints JSON. (The paper-budget grid of
+``benchmarks/experiments.py`` covers every algorithm; this is the quick two-algorithm check.)
 
     python benchmarks/ftn.py --population-size 64 --generations 300 --seeds 0 1 2 3 4
 """
@@ -45,6 +47,8 @@ def main(argv=None):
                     "depth": depth, "algorithm": alg, "seed": seed,
                     "mphv": float(f["mphv"]), "true_front_mphv": f["true_front"]["mphv"],
                     "front_fraction": f["mphv_fraction_of_true"],
+                    "consensus_fraction": f["consensus_mphv_fraction_of_true"],
+                    "consensus_size": int(f["consensus_size"]),
                     "archive_fraction": f["archive_mphv_fraction_of_true"],
                     "mpsp": float(f["mpsp"]), "front_size": int(f["front_size"]),
                     "distinct_leaves_in_population": int(len(np.unique(np.round(r.fitness, 5), axis=0))),
@@ -56,7 +60,8 @@ def main(argv=None):
         for alg in args.algorithms:
             sel = [x for x in runs if x["depth"] == depth and x["algorithm"] == alg]
             row = {"depth": depth, "algorithm": alg, "seeds": len(sel), "true_front_mphv": sel[0]["true_front_mphv"]}
-            for k in ("mphv", "front_fraction", "archive_fraction", "mpsp", "front_size", "run_s"):
+            for k in ("mphv", "front_fraction", "consensus_fraction", "archive_fraction", "mpsp", "front_size",
+                      "consensus_size", "run_s"):
                 v = np.array([x[k] for x in sel], float)
                 row[k] = {"mean": float(v.mean()), "std": float(v.std()), "min": float(v.min())}
             summary.append(row)
