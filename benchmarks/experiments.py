@@ -120,6 +120,9 @@ def run_cell(config: Config, env_name: str, params_path: str | None = None) -> d
         "archive_fraction": f.get("archive_mphv_fraction_of_true"),
         "front_min": front.min(0).tolist() if len(front) else None,
         "front_max": front.max(0).tolist() if len(front) else None,
+        # The archive keeps every MP-non-dominated solution evaluated (extremes survive its
+        # crowding), so its maximum is the best value any evaluated policy reached.
+        "archive_max": np.asarray(r.archive_objectives).max(0).tolist() if len(r.archive_objectives) else None,
         "env_steps": f.get("env_steps"),
         "flops_per_run": r.flops["run"],
         "compile_s": r.timing["compile_s"], "run_s": r.timing["run_s"], "wall_s": time.perf_counter() - t0,

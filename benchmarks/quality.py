@@ -125,6 +125,7 @@ def summarise(cell, reeval_k: int) -> dict:
         "policy": cell["config"].get("policy"), "obs_norm": cell["config"].get("obs_norm"),
         "variation": cell["config"].get("variation"),
         "best_forward_speed": float(front[:, fwd].max()) if len(front) else None,
+        "archive_best_forward_speed": cell["archive_max"][fwd] if cell.get("archive_max") else None,
         "front_range": {n: [float(front[:, i].min()), float(front[:, i].max())] for i, n in enumerate(names)},
         "mphv": cell["mphv"], "consensus_mphv": cell.get("consensus_mphv"),
         "front_size": cell["front_size"], "consensus_size": cell.get("consensus_size"),
