@@ -355,11 +355,8 @@ def cmd_report(args) -> None:
           + (f"Re-scored under the current normalisation tables: {changed}." if changed else ""), ""]
 
     def best_speed(e, a):
-        out = []
-        for c in cells:
-            if c["env"] == e and c["method"] == a and "forward_speed" in c["objective_names"] and c.get("front_max"):
-                out.append(c["front_max"][c["objective_names"].index("forward_speed")])
-        return out
+        return [m[names.index("forward_speed")] for m, names in zip(pick(e, a, "front_max"), pick(e, a, "objective_names"))
+                if m and "forward_speed" in names]
 
     long_rows = []
     for e in envs_:
