@@ -60,7 +60,10 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
             alive = 1.0 - state.done
             obs = state.obs
             if norm is not None:
-                stats = obs_norm_lib.observe(stats, obs, alive)
+                # Weight 0 after termination is not enough: 0 * NaN is NaN, and merge_rows then
+                # drops the member's statistics altogether. A finite stand-in leaves them as they
+                # are (bit for bit: the weight-0 update adds ±0).
+                stats = obs_norm_lib.observe(stats, jnp.where(alive > 0, obs, 0.0), alive)
                 obs = obs_norm_lib.apply(norm, obs)
             action = policy.apply_prepared(params, obs)
             state = env.step(state, action)
