@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mppn_jax.dominance import DUPLICATE_TOL
 from mppn_jax.policy import ACTIVATIONS, POLICIES
 from mppn_jax.selection import RANKINGS
 from mppn_jax.variation import VARIATIONS
@@ -90,8 +91,9 @@ class Config:
         hard_constraints: ``mppn`` only: the safety parties are hard constraints (SPEC §3,
             App. E.2): their reference is fixed at the thresholds and their ε is 0.
         jain_alpha: α of the adjusted Jain index (App. D.4).
-        duplicate_tol: two objective vectors closer than this (normalised, per objective) are
-            duplicates (SPEC §4).
+        duplicate_tol: two objective vectors within this of each other (normalised, per
+            objective) are duplicates (SPEC §4), for selection, the front, the archive and the
+            front's metrics alike; default ``dominance.DUPLICATE_TOL``.
         archive_size: capacity of the MP-non-dominated archive.
         checkpoint_every: write a checkpoint every k generations (0 = only at the end).
         progress: show a progress bar.
@@ -129,7 +131,7 @@ class Config:
     constraint_thresholds: Optional[Tuple[float, ...]] = None
     hard_constraints: bool = False
     jain_alpha: float = 0.1
-    duplicate_tol: float = 1e-6
+    duplicate_tol: float = DUPLICATE_TOL
     archive_size: int = 256
     checkpoint_every: int = 10
     progress: bool = True

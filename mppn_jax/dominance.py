@@ -15,6 +15,13 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 
+# The one default tolerance (normalised units, per objective) within which two objective vectors
+# are "the same solution" (SPEC §4). ``Config.duplicate_tol``, :func:`duplicates` and the
+# metrics' de-duplication of a front (``metrics.party_front_metrics``) all default to it, so the
+# engine's front and the metrics computed on it count the same set. (float32 values near 1 are
+# 1.2e-7 apart, so a tolerance much below 1e-7 would only ever match bitwise copies.)
+DUPLICATE_TOL = 1e-6
+
 
 def dominance_matrix(points: jax.Array, valid: jax.Array | None = None) -> jax.Array:
     """``D[i, j]`` is True when row ``i`` Pareto-dominates row ``j`` (maximisation).
@@ -132,7 +139,7 @@ def mp_nondominated(
     return nd if valid is None else nd & valid
 
 
-def duplicates(points: jax.Array, valid: jax.Array | None = None, atol: float = 1e-9) -> jax.Array:
+def duplicates(points: jax.Array, valid: jax.Array | None = None, atol: float = DUPLICATE_TOL) -> jax.Array:
     """Mask of rows whose objective vector equals an earlier valid row's within ``atol``.
 
     SPEC §4: duplicates are ranked after every unique member (pymoo's duplicate elimination).
@@ -140,7 +147,7 @@ def duplicates(points: jax.Array, valid: jax.Array | None = None, atol: float = 
     Args:
         points: ``(n, m)``.
         valid: ``(n,)`` bool; invalid rows are never "earlier copies" and are not flagged.
-        atol: absolute tolerance per objective.
+        atol: absolute tolerance per objective (default :data:`DUPLICATE_TOL`).
 
     Returns:
         ``(n,)`` bool.

@@ -115,8 +115,11 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     def in_loop_metrics(g, valid, epsilon, knobs):
         front, consensus = scored_sets(g, valid, epsilon, knobs)
         scale = jnp.asarray(raw_scale)
-        pm = metrics.party_front_metrics(g, front, partition, knobs.weights, raw_scale=scale)
-        cm = metrics.party_front_metrics(g, consensus, partition, knobs.weights, raw_scale=scale)
+        # The run's tolerance, not the metrics' default: what the front counts as one solution,
+        # each party's L_k counts as one too (and nothing else).
+        tol = static.duplicate_tol
+        pm = metrics.party_front_metrics(g, front, partition, knobs.weights, raw_scale=scale, duplicate_tol=tol)
+        cm = metrics.party_front_metrics(g, consensus, partition, knobs.weights, raw_scale=scale, duplicate_tol=tol)
         hv_norm = pm["hv"] / raw_scale
         return {
             "mphv": pm["mphv"],

@@ -223,6 +223,7 @@ def party_front_metrics(
     weights: jax.Array,
     raw_scale: jax.Array | None = None,
     dedup: bool = True,
+    duplicate_tol: float = dominance.DUPLICATE_TOL,
 ) -> dict[str, jax.Array]:
     """Per-party HV and SP of a reported front, and their weighted sums MPHV / MPSP.
 
@@ -234,8 +235,9 @@ def party_front_metrics(
 
     ``dedup`` (default ``True``): ``L_k`` is a *set* (eq. 12's ``M`` counts solutions of the
     front), so rows whose party-k vector repeats an earlier member of ``L_k`` (within
-    ``dominance.duplicates``' default tolerance) are dropped before SP. Without it, ``c`` copies
-    of a point add ``c - 1`` zero gaps and shrink SP by the larger ``|L| - 1``. HV is unaffected.
+    ``duplicate_tol``, by default the engine's :data:`mppn_jax.dominance.DUPLICATE_TOL`) are
+    dropped before SP. Without it, ``c`` copies of a point add ``c - 1`` zero gaps and shrink SP
+    by the larger ``|L| - 1``. HV is unaffected.
 
     Args:
         g: ``(n, M)`` normalised objectives (maximised, reference 0).
@@ -247,6 +249,8 @@ def party_front_metrics(
             :func:`raw_hv_scale` to report HV in raw units (normalised HV x prod(high - low)).
             SP is always in normalised units.
         dedup: drop repeated vectors from ``L_k`` (see above).
+        duplicate_tol: per-objective tolerance of "repeated" (normalised units); pass the run's
+            ``Config.duplicate_tol`` so the metrics and the engine agree on what a copy is.
 
     Returns:
         ``{"hv": (K,), "sp": (K,), "mphv": (), "mpsp": (), "front_size": (K,) int32}``;
@@ -264,7 +268,7 @@ def party_front_metrics(
         cols = jnp.where(valid[:, None], cols, 0)  # no NaN reaches the comparisons
         front = dominance.nondominated(cols, valid)  # (n,)
         if dedup:
-            front = front & ~dominance.duplicates(cols, front)
+            front = front & ~dominance.duplicates(cols, front, duplicate_tol)
         hvs.append(hypervolume(cols, front))
         sps.append(sparsity(cols, front))
         sizes.append(jnp.sum(front).astype(jnp.int32))
