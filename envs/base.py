@@ -13,12 +13,35 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 from typing import Any, Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+
+def option_error(message: str, unknown_key: bool = False) -> Exception:
+    """The error of a bad env option: a ``mppn_jax.config.ConfigError`` whose one-line
+    ``message`` names the field and its allowed values. ``unknown_key``: one that is also a
+    ``TypeError``, what Python raises for an unexpected keyword argument. (Imported here, not at
+    the top: ``envs`` must stay importable while ``mppn_jax`` imports, whichever comes first.)"""
+    from mppn_jax.config import ConfigError
+
+    return _unknown_option_error()(message) if unknown_key else ConfigError(message)
+
+
+def bad_option(option: str, value: Any, allowed: str) -> Exception:
+    """``config.env_options.<option>: got <value>; allowed: <allowed>`` as a ``ConfigError``."""
+    return option_error(f"config.env_options.{option}: got {value!r}; allowed: {allowed}")
+
+
+@functools.lru_cache(maxsize=None)
+def _unknown_option_error() -> type:
+    from mppn_jax.config import ConfigError
+
+    return type("UnknownEnvOption", (ConfigError, TypeError), {"__module__": __name__})
 
 
 @struct.dataclass
@@ -71,6 +94,9 @@ class Env:
         action_size: number of action dimensions (continuous) or 1 (discrete).
         num_actions: for discrete envs the number of choices, else ``None``.
         default_horizon: horizon used when the config does not set one.
+        min_horizon: the shortest horizon that makes a run meaningful (``build_problem``
+            refuses a shorter ``config.horizon``); ``min_horizon_reason`` says why, e.g.
+            ``"depth 5 (a leaf is 5 steps away)"``.
         aggregation: ``"mean"`` or ``"sum"`` (see module docstring).
         report_raw_units: whether HV-type metrics are reported in raw objective units.
         recommended: the env family's defaults for the ``Config`` fields that are ``None``
@@ -85,6 +111,8 @@ class Env:
     action_size: int = 1
     num_actions: Optional[int] = None
     default_horizon: int = 100
+    min_horizon: int = 1
+    min_horizon_reason: str = ""
     aggregation: str = "mean"
     report_raw_units: bool = False
     recommended: Dict[str, Any] = {}

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.base import Env, ObjectiveSpec, State
+from envs.base import Env, ObjectiveSpec, State, bad_option
 
 OBJECTIVE_NAMES: Tuple[str, ...] = ("protein", "carbs", "fats", "vitamins", "minerals", "water")
 DEPTHS: Tuple[int, ...] = (5, 6, 7)
@@ -59,7 +59,7 @@ def load_fruits(depth: int) -> np.ndarray:
 
 def _check_depth(depth) -> None:
     if isinstance(depth, bool) or not isinstance(depth, numbers.Integral) or int(depth) not in DEPTHS:
-        raise ValueError(f"mp_ftn: depth must be one of {DEPTHS}, got {depth!r}")
+        raise bad_option("depth", depth, f"{', '.join(map(str, DEPTHS))} (mp_ftn's tree depths)")
 
 
 def _check_gamma(gamma) -> None:
@@ -70,7 +70,7 @@ def _check_gamma(gamma) -> None:
         and 0.0 < float(gamma) <= 1.0
     )
     if not ok:
-        raise ValueError(f"mp_ftn: gamma must be a float in (0, 1], got {gamma!r}")
+        raise bad_option("gamma", gamma, "a number in (0, 1] (mp_ftn's discount)")
 
 
 class FruitTreeEnv(Env):
@@ -98,6 +98,9 @@ class FruitTreeEnv(Env):
         self.depth = int(depth)
         self.gamma = float(gamma)
         self.default_horizon = self.depth
+        # A leaf (the only reward) is ``depth`` actions away: a shorter horizon scores 0.
+        self.min_horizon = self.depth
+        self.min_horizon_reason = f"depth {self.depth} (a leaf is {self.depth} steps away)"
         self._scale = self.gamma ** (self.depth - 1)
         self._front = self._scale * load_fruits(self.depth)  # float64, objective units
         self._fruits = jnp.asarray(self._front, dtype=jnp.float32)

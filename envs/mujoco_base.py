@@ -11,7 +11,9 @@ Actions: the policy's ``[-1, 1]`` output is mapped linearly onto each actuator's
 steps (v4), run as a ``lax.scan`` (compiles once, not ``frame_skip`` times).
 
 Solver settings: ``solver_options`` (per env, chosen for throughput on CPU) override the XML's
-``<option>``; pass ``solver_options={}`` to an env's factory to get the XML defaults.
+``<option>``; pass ``solver_options={}`` to an env's factory to get the XML defaults. Each field
+is range-checked before the model loads (``solver_option_values``; enums by name or value, only
+those MJX supports).
 
 Backends: ``backend="mjx"`` (default; XLA physics, the choice on GPU/TPU) or ``"mujoco"`` (MuJoCo
 C's batched simulation on ``nthread`` threads, called from XLA through an FFI handler,
@@ -23,6 +25,9 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import math
+import numbers
+import operator
 import os
 from typing import Any, Dict, NamedTuple, Optional
 
@@ -32,7 +37,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from envs.base import Env, State
+from envs.base import Env, State, bad_option, option_error
 from envs.mjx_unroll import unroll_small_ops
 
 BACKENDS = ("mjx", "mujoco")
@@ -51,6 +56,85 @@ LOCOMOTION_DEFAULTS = {"policy": "mlp", "obs_norm": True, "variation": "de", "F"
 # high - low, and a cost's high is 0. Values and sources: docs/envs.md.
 NORMALISATION = "benchmarks/normalisation.py"
 SOLVER_FIELDS = ("iterations", "ls_iterations", "timestep", "solver", "cone", "integrator", "tolerance", "ls_tolerance")
+# The enum fields of SOLVER_FIELDS: (MuJoCo enum, name prefix, MJX's enum of the values it
+# supports; every env builds its MJX model, whatever its backend, so only those are allowed).
+_SOLVER_ENUMS = {"solver": (mujoco.mjtSolver, "mjSOL_", "SolverType"), "cone": (mujoco.mjtCone, "mjCONE_", "ConeType"),
+                 "integrator": (mujoco.mjtIntegrator, "mjINT_", "IntegratorType")}
+
+
+def _enum_values(field: str) -> Dict[str, int]:
+    """``{name: value}`` allowed for the enum field ``field``, e.g. ``{"CG": 1, "NEWTON": 2}``."""
+    enum, prefix, mjx_name = _SOLVER_ENUMS[field]
+    values = {n[len(prefix):]: int(v) for n, v in enum.__members__.items() if n.startswith(prefix)}
+    try:
+        from mujoco.mjx._src import types as mjx_types
+
+        supported = {int(v) for v in getattr(mjx_types, mjx_name)}
+        values = {n: v for n, v in values.items() if v in supported}
+    except (ImportError, AttributeError):  # an MJX without that private enum: MuJoCo's values
+        pass
+    return values
+
+
+def _solver_value(key: str, value: Any):
+    """``value`` of the ``solver_options`` field ``key`` as ``mjOption`` takes it, or a
+    ``ConfigError`` naming the field and its allowed values."""
+    field = f"solver_options.{key}"
+    is_int = not isinstance(value, bool) and isinstance(value, numbers.Integral)
+    is_real = not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(float(value))
+    if key in ("iterations", "ls_iterations"):
+        if not is_int or value < 1:
+            raise bad_option(field, value, "an integer >= 1")
+        return int(value)
+    if key == "timestep":
+        if not is_real or value <= 0:
+            raise bad_option(field, value, "a number > 0 (seconds)")
+        return float(value)
+    if key in ("tolerance", "ls_tolerance"):
+        if not is_real or value < 0:
+            raise bad_option(field, value, "a number >= 0")
+        return float(value)
+    if key == "disableflags":
+        top = 2 ** int(mujoco.mjtDisableBit.mjNDISABLE)
+        if isinstance(value, mujoco.mjtDisableBit):
+            value = int(value)
+        elif not is_int:
+            raise bad_option(field, value, f"an integer in [0, {top}) (a mask of mjtDisableBit)")
+        if not 0 <= value < top:
+            raise bad_option(field, value, f"an integer in [0, {top}) (a mask of mjtDisableBit)")
+        return int(value)
+    values = _enum_values(key)
+    enum, prefix, _ = _SOLVER_ENUMS[key]
+    if isinstance(value, enum):
+        number = int(value)
+    elif isinstance(value, str):
+        number = values.get(value.upper().removeprefix(prefix.upper()))
+    else:
+        number = operator.index(value) if is_int else None
+    if number not in values.values():
+        allowed = ", ".join(f"{n} ({v})" for n, v in values.items())
+        raise bad_option(field, value, f"{allowed} (a name or its {enum.__name__} value; MJX supports no other)")
+    return number
+
+
+def solver_option_values(solver_options: Any) -> Dict[str, Any]:
+    """Check ``solver_options`` (field names of ``mjOption``, see SOLVER_FIELDS, and
+    ``disableflags``) and return the values ``mjOption`` takes (enum names become numbers).
+
+    Raises:
+        ConfigError: not a dict, an unknown key, or a value out of its field's range.
+    """
+    keys = SOLVER_FIELDS + ("disableflags",)
+    if not isinstance(solver_options, dict):
+        raise bad_option("solver_options", solver_options,
+                         f"None (the env's defaults) or a dict of mjOption fields ({', '.join(keys)})")
+    unknown = [k for k in solver_options if k not in keys]
+    if unknown:
+        raise option_error(
+            f"config.env_options.solver_options: unknown key{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(map(repr, unknown))}; allowed: {', '.join(keys)}"
+        )
+    return {k: _solver_value(k, v) for k, v in solver_options.items()}
 
 
 def brax_asset(name: str) -> str:
@@ -103,7 +187,11 @@ def load_model(xml: str, solver_options: Dict[str, Any], rne_sensor: bool = Fals
     ``rne_sensor`` adds one accelerometer (on a new site of the first body) so that MuJoCo C
     fills ``cfrc_ext`` in every ``mj_forward``, as it does only when a sensor needs it; sensors
     do not act on the dynamics, so the physics is bit-for-bit that of the plain model.
+
+    Raises:
+        ConfigError: a bad ``solver_options`` (``solver_option_values``), before loading.
     """
+    solver_options = solver_option_values(solver_options)
     if rne_sensor:
         spec = mujoco.MjSpec.from_file(brax_asset(xml))
         spec.worldbody.first_body().add_site(name="mppn_rne_probe")
@@ -115,12 +203,8 @@ def load_model(xml: str, solver_options: Dict[str, Any], rne_sensor: bool = Fals
     for key, value in solver_options.items():
         if key == "disableflags":
             model.opt.disableflags = int(model.opt.disableflags) | int(value)
-        elif key in SOLVER_FIELDS:
-            setattr(model.opt, key, value)
         else:
-            raise ValueError(
-                f"solver_options: unknown key {key!r}; allowed: {', '.join(SOLVER_FIELDS + ('disableflags',))}"
-            )
+            setattr(model.opt, key, value)
     return model
 
 
@@ -165,12 +249,14 @@ class MujocoEnv(Env):
                  nthread: Optional[int] = None, native_call: str = "auto"):
         from envs.mujoco_native import CALLS
 
-        if backend not in BACKENDS:
-            raise ValueError(f"backend: got {backend!r}; allowed: {', '.join(BACKENDS)}")
-        if native_call not in CALLS:
-            raise ValueError(f"native_call: got {native_call!r}; allowed: {', '.join(CALLS)}")
+        if not isinstance(backend, str) or backend not in BACKENDS:
+            raise bad_option("backend", backend, ", ".join(BACKENDS))
+        if not isinstance(native_call, str) or native_call not in CALLS:
+            raise bad_option("native_call", native_call, ", ".join(CALLS))
         if nthread is not None and (isinstance(nthread, bool) or not isinstance(nthread, int) or nthread < 1):
-            raise ValueError(f"nthread: got {nthread!r}; allowed: None (all cores) or an integer >= 1")
+            raise bad_option("nthread", nthread, "None (all cores) or an integer >= 1")
+        if solver_options is not None:
+            solver_option_values(solver_options)  # before anything loads: a dict of valid fields
         opts = dict(self.default_solver_options if solver_options is None else solver_options)
         self.solver_options = opts
         self.backend = backend

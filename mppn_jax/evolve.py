@@ -49,6 +49,8 @@ def make_env(config: Config):
     if key not in _ENVS:
         try:
             _ENVS[key] = envs.make(config.env, **config.env_options)
+        except ConfigError:  # the env's own: names the option and its allowed values
+            raise
         except TypeError as e:
             raise ConfigError(f"config.env_options: {e}") from None
         except ValueError as e:
@@ -78,6 +80,13 @@ def build_problem(config: Config) -> Problem:
             return TEST_PROBLEMS[config.env](**config.env_options)
         except TypeError as e:
             raise ConfigError(f"config.env_options: {e}") from None
+    low = getattr(env, "min_horizon", 1)
+    if config.horizon is not None and config.horizon < low:
+        why = getattr(env, "min_horizon_reason", "")
+        raise ConfigError(
+            f"config.horizon: got {config.horizon}; allowed: None (the env's default, {env.default_horizon}) "
+            f"or an integer >= {low} for {env.name}{' ' + why if why else ''}"
+        )
     problem = env_problem(
         env,
         horizon=config.horizon,

@@ -1,0 +1,167 @@
+"""Env options checked against the env (issue 14 item 6): unknown keys, options an env does
+not take, out-of-range values and too-short horizons are one-line ``ConfigError``s naming the
+field and its allowed values, raised before anything compiles: through ``build_problem``,
+``envs.make`` and the CLI."""
+
+from __future__ import annotations
+
+import importlib
+import re
+
+import pytest
+
+import envs
+from mppn_jax.cli import main
+from mppn_jax.config import Config, ConfigError
+from mppn_jax.evolve import build_problem
+
+ev = importlib.import_module("mppn_jax.evolve")  # the module; ``mppn_jax.evolve`` is also the function
+
+
+@pytest.fixture
+def no_compile(monkeypatch):
+    """Compiling the engine fails the test: every error here comes before it."""
+
+    def refuse(*a, **k):
+        raise AssertionError("compiled before validating the env options")
+
+    monkeypatch.setattr(ev, "jitted_engine", refuse)
+
+
+def _error(config: Config) -> str:
+    with pytest.raises(ConfigError) as info:
+        build_problem(config)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+# ---- keys an env does not take ------------------------------------------------------------------
+@pytest.mark.parametrize("env, options, expected", [
+    ("mp_ftn", {"dpth": 5}, "config.env_options: unknown key 'dpth' for mp_ftn; allowed: depth, gamma"),
+    ("mp_ftn", {"depth": 5, "colour": 1, "size": 2},
+     "config.env_options: unknown keys 'colour', 'size' for mp_ftn; allowed: depth, gamma"),
+    ("mp_cargorobot", {"speed": 1},
+     "config.env_options: unknown key 'speed' for mp_cargorobot; allowed: none (mp_cargorobot takes no options)"),
+    ("mp_halfcheetah", {"bakend": "mujoco"},
+     "config.env_options: unknown key 'bakend' for mp_halfcheetah; allowed: solver_options, backend, nthread, native_call"),
+])
+def test_unknown_key_lists_the_allowed_ones(env, options, expected):
+    assert _error(Config(env=env, env_options=options)) == expected
+
+
+@pytest.mark.parametrize("env, options, expected", [
+    ("mp_ftn", {"backend": "mujoco"},
+     "config.env_options.backend: mp_ftn is a pure-JAX env and takes no backend; allowed keys: depth, gamma"),
+    ("mp_ftn", {"depth": 5, "nthread": 2},
+     "config.env_options.nthread: mp_ftn is a pure-JAX env and takes no nthread; allowed keys: depth, gamma"),
+    ("mp_cargorobot", {"backend": "mjx"},
+     "config.env_options.backend: mp_cargorobot is a pure-JAX env and takes no backend; "
+     "allowed keys: none (mp_cargorobot takes no options)"),
+    ("mp_cargorobot", {"solver_options": {}},
+     "config.env_options.solver_options: mp_cargorobot is a pure-JAX env and takes no solver_options; "
+     "allowed keys: none (mp_cargorobot takes no options)"),
+])
+def test_physics_option_on_a_pure_jax_env_says_it_takes_none(env, options, expected):
+    assert _error(Config(env=env, env_options=options)) == expected
+
+
+def test_registry_make_checks_keys_and_stays_a_type_error():
+    with pytest.raises(ConfigError, match=r"unknown key 'dpth' for mp_ftn; allowed: depth, gamma") as info:
+        envs.make("mp_ftn", dpth=5)
+    assert isinstance(info.value, TypeError)  # what Python gives an unexpected keyword argument
+    with pytest.raises(ConfigError, match=r"^config\.env: got 'mp_nope'; allowed: .*mp_ftn"):
+        envs.make("mp_nope")
+
+
+def test_options_are_the_factory_signatures():
+    assert envs.options_of("mp_ftn") == ("depth", "gamma")
+    assert envs.options_of("mp_cargorobot") == ()
+    for name in envs.MUJOCO_ENVS:  # the list the pure-JAX message relies on cannot drift
+        assert set(envs.options_of(name)) == set(envs.PHYSICS_OPTIONS), name
+
+
+# ---- option values --------------------------------------------------------------------------
+@pytest.mark.parametrize("env, options, expected", [
+    ("mp_ftn", {"depth": 4}, "config.env_options.depth: got 4; allowed: 5, 6, 7"),
+    ("mp_ftn", {"depth": 6.0}, "config.env_options.depth: got 6.0; allowed: 5, 6, 7"),
+    ("mp_ftn", {"gamma": 1.5}, "config.env_options.gamma: got 1.5; allowed: a number in (0, 1]"),
+    ("mp_ftn", {"gamma": 0}, "config.env_options.gamma: got 0; allowed: a number in (0, 1]"),
+    ("mp_halfcheetah", {"backend": "warp"}, "config.env_options.backend: got 'warp'; allowed: mjx, mujoco"),
+    ("mp_hopper", {"nthread": 0}, "config.env_options.nthread: got 0; allowed: None (all cores) or an integer >= 1"),
+    ("mp_hopper", {"nthread": 1.5}, "config.env_options.nthread: got 1.5; allowed: None (all cores) or an integer >= 1"),
+    ("mp_swimmer", {"native_call": "ctypes"},
+     "config.env_options.native_call: got 'ctypes'; allowed: auto, ffi, callback"),
+])
+def test_option_values_are_range_checked(env, options, expected):
+    assert _error(Config(env=env, env_options=options)).startswith(expected)
+
+
+@pytest.mark.parametrize("solver_options, expected", [
+    ({"iterations": -1}, "solver_options.iterations: got -1; allowed: an integer >= 1"),
+    ({"iterations": 0}, "solver_options.iterations: got 0; allowed: an integer >= 1"),
+    ({"iterations": 2.5}, "solver_options.iterations: got 2.5; allowed: an integer >= 1"),
+    ({"ls_iterations": 0}, "solver_options.ls_iterations: got 0; allowed: an integer >= 1"),
+    ({"timestep": 0.0}, "solver_options.timestep: got 0.0; allowed: a number > 0"),
+    ({"timestep": float("nan")}, "solver_options.timestep: got nan; allowed: a number > 0"),
+    ({"tolerance": -1e-8}, "solver_options.tolerance: got -1e-08; allowed: a number >= 0"),
+    ({"ls_tolerance": "small"}, "solver_options.ls_tolerance: got 'small'; allowed: a number >= 0"),
+    ({"solver": "PGS"}, "solver_options.solver: got 'PGS'; allowed: CG (1), NEWTON (2)"),
+    ({"solver": 0}, "solver_options.solver: got 0; allowed: CG (1), NEWTON (2)"),
+    ({"cone": 2}, "solver_options.cone: got 2; allowed: PYRAMIDAL (0), ELLIPTIC (1)"),
+    ({"integrator": "implicit"}, "solver_options.integrator: got 'implicit'; allowed: EULER (0), RK4 (1), IMPLICITFAST (3)"),
+    ({"disableflags": -1}, "solver_options.disableflags: got -1; allowed: an integer in [0, "),
+    ({"iters": 3}, "solver_options: unknown key 'iters'; allowed: iterations, ls_iterations, timestep, solver, "
+                   "cone, integrator, tolerance, ls_tolerance, disableflags"),
+    (5, "solver_options: got 5; allowed: None (the env's defaults) or a dict of mjOption fields"),
+])
+def test_solver_options_are_range_checked(solver_options, expected):
+    message = _error(Config(env="mp_halfcheetah", env_options={"solver_options": solver_options}))
+    assert message.startswith("config.env_options." + expected)
+
+
+def test_valid_solver_options_apply_by_name_or_value():
+    from envs.mujoco_base import load_model
+
+    model = load_model("half_cheetah.xml", {"iterations": 2, "ls_iterations": 3, "timestep": 0.005, "tolerance": 0,
+                                            "solver": "newton", "cone": "mjCONE_ELLIPTIC", "integrator": 1,
+                                            "disableflags": 2})
+    opt = model.opt
+    assert (opt.iterations, opt.ls_iterations, opt.timestep, opt.tolerance) == (2, 3, 0.005, 0.0)
+    assert (opt.solver, opt.cone, opt.integrator) == (2, 1, 1) and opt.disableflags & 2
+
+
+# ---- horizon ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("depth, horizon", [(5, 3), (5, 4), (7, 6)])
+def test_ftn_horizon_below_the_leaf_is_refused(no_compile, depth, horizon):
+    message = _error(Config(env="mp_ftn", env_options={"depth": depth}, horizon=horizon))
+    assert message == (f"config.horizon: got {horizon}; allowed: None (the env's default, {depth}) or an integer "
+                       f">= {depth} for mp_ftn depth {depth} (a leaf is {depth} steps away)")
+    with pytest.raises(ConfigError, match=r"^config\.horizon: got"):
+        ev.evolve(Config(env="mp_ftn", env_options={"depth": depth}, horizon=horizon, progress=False))
+
+
+def test_valid_options_and_horizons_build_a_problem():
+    assert envs.make("mp_ftn", depth=5).min_horizon == 5
+    for horizon in (None, 5, 9):
+        problem = build_problem(Config(env="mp_ftn", env_options={"depth": 5, "gamma": 0.9}, horizon=horizon))
+        assert problem.info["horizon"] == (5 if horizon is None else horizon)
+    assert build_problem(Config(env="mp_cargorobot", env_options={}, horizon=1)).info["horizon"] == 1
+
+
+# ---- through the CLI --------------------------------------------------------------------------
+@pytest.mark.parametrize("args, expected", [
+    (["--env-option", "dpth=5"], "config.env_options: unknown key 'dpth' for mp_ftn; allowed: depth, gamma"),
+    (["--backend", "mujoco"],
+     "config.env_options.backend: mp_ftn is a pure-JAX env and takes no backend; allowed keys: depth, gamma"),
+    (["--env-option", "depth=8"], "config.env_options.depth: got 8; allowed: 5, 6, 7 (mp_ftn's tree depths)"),
+    (["--env-option", "depth=5", "--horizon", "3"],
+     "config.horizon: got 3; allowed: None (the env's default, 5) or an integer >= 5 for mp_ftn depth 5 "
+     "(a leaf is 5 steps away)"),
+])
+def test_cli_exits_2_with_one_line(no_compile, tmp_path, capsys, args, expected):
+    code = main(["run", "--env", "mp_ftn", *args, "--no-progress", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert [line for line in err.splitlines() if line.strip()] == ["error: " + expected], err
+    assert re.fullmatch(r"error: config\.\S+: .*allowed.*\n", err)
