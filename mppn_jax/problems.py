@@ -32,6 +32,11 @@ class Problem:
         bounds: optional ``(low, high)`` box for θ; DE clips trials to it.
         report_raw_units: report HV in raw units (normalised HV × Π(high − low)).
         true_front: optional known Pareto front ``(P*, M)`` in raw units.
+        true_front_hv: optional ``(K,)`` exact hypervolume of each party's part of the known
+            front, in normalised units (reference ``low``, the HV metrics' convention). A
+            continuous front's sampled ``true_front`` has a smaller HV (it misses the area
+            between the samples' staircase and the curve), so a run's fraction of the true
+            front would come out high; where this is set it is the value to divide by.
         info: free-form metadata written to results.
         evaluate_normalised: optional ``(key, params (P, D), norm) -> ((P, M), stats)``, the
             evaluation with observation normalisation (SPEC §5; ``mppn_jax.rollout``); ``None``
@@ -51,6 +56,7 @@ class Problem:
     bounds: Optional[Tuple[np.ndarray, np.ndarray]] = None
     report_raw_units: bool = False
     true_front: Optional[np.ndarray] = None
+    true_front_hv: Optional[Tuple[float, ...]] = None
     info: dict = dataclasses.field(default_factory=dict)
     # Extra FLOPs XLA's cost analysis misses for evaluating P members: it counts a scan body
     # once, so rollouts report (T - 1) x the step's FLOPs through this (host function).
@@ -94,6 +100,7 @@ def function_problem(
     objective_names: Optional[Sequence[str]] = None,
     party_names: Optional[Sequence[str]] = None,
     true_front: Optional[np.ndarray] = None,
+    true_front_hv: Optional[Sequence[float]] = None,
 ) -> Problem:
     """Wrap a plain JAX function ``θ (D,) -> f (M,)`` (maximised) as a problem.
 
@@ -109,6 +116,7 @@ def function_problem(
         objective_names: optional names (default ``f0, f1, ...``).
         party_names: optional names (default ``party0, ...``).
         true_front: optional known front in raw units.
+        true_front_hv: optional exact per-party HV of that front, normalised units.
     """
     low = np.asarray(low, np.float32)
     high = np.asarray(high, np.float32)
@@ -140,10 +148,23 @@ def function_problem(
         party_names=tuple(party_names or (f"party{k}" for k in range(len(parts)))),
         bounds=(lo, hi),
         true_front=true_front,
+        true_front_hv=None if true_front_hv is None else tuple(float(h) for h in true_front_hv),
     )
 
 
 # ---- standard test problems (minimisation in the literature; negated here) ----------------
+
+
+def zdt1_front_hv(reference: float = 1.1) -> float:
+    """Exact HV of ZDT1's front ``f2 = 1 − sqrt(f1)``, ``f1 ∈ [0, 1]`` (minimisation form), up to
+    the reference point ``(r, r)``, ``r >= 1``, in raw units.
+
+    Over ``f1 ∈ [0, 1]`` the dominated region runs from the front up to ``r``:
+    ``∫_0^1 (r − 1 + sqrt(t)) dt = r − 1 + 2/3``; beyond the front's end (``f1 ∈ [1, r]``) it is
+    the full height ``r``: ``(r − 1) r``. For ``r = 1.1``: 0.11 + 0.1 + 2/3 = 0.876667.
+    """
+    r = float(reference)
+    return (r - 1.0) * r + (r - 1.0) + 2.0 / 3.0
 
 
 def zdt1(num_params: int = 30, num_front_points: int = 200) -> Problem:
@@ -151,6 +172,8 @@ def zdt1(num_params: int = 30, num_front_points: int = 200) -> Problem:
 
     ``f = -(x0, g (1 - sqrt(x0 / g)))`` with ``g = 1 + 9 mean(x[1:])``; true front
     ``f1 = -(1 - sqrt(-f0))``. ``low = (-1.1, -1.1)`` is the customary (1.1, 1.1) reference.
+    ``true_front`` samples the front at ``num_front_points`` points (for plots); ``true_front_hv``
+    is its exact HV (:func:`zdt1_front_hv`), normalised: divided by ``1.1²``.
     """
 
     def fn(x):
@@ -162,7 +185,8 @@ def zdt1(num_params: int = 30, num_front_points: int = 200) -> Problem:
     t = np.linspace(0.0, 1.0, num_front_points)
     front = -np.stack([t, 1.0 - np.sqrt(t)], axis=1)
     return function_problem(
-        fn, num_params, ((0, 1),), low=(-1.1, -1.1), high=(0.0, 0.0), name="zdt1", true_front=front
+        fn, num_params, ((0, 1),), low=(-1.1, -1.1), high=(0.0, 0.0), name="zdt1", true_front=front,
+        true_front_hv=(zdt1_front_hv(1.1) / 1.1**2,),
     )
 
 
