@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from mppn_jax import dominance
+from mppn_jax.numerics import divide
 from mppn_jax.obs_norm import Normaliser
 from mppn_jax.selection import crowding_distance
 
@@ -79,7 +80,7 @@ def update(
     p = jnp.concatenate([archive.params, params])
     f = jnp.concatenate([archive.fitness, fitness])
     ok = jnp.concatenate([archive.valid, valid])
-    g = jnp.where(ok[:, None], (f - low) / (high - low), 0.0)
+    g = jnp.where(ok[:, None], divide(f - low, high - low), 0.0)
     keep = dominance.mp_nondominated(g, partition, ok)
     keep = keep & ~dominance.duplicates(g, keep, duplicate_tol)
     crowd = crowding_distance(g, jnp.zeros(keep.shape, jnp.int32), keep)

@@ -26,6 +26,7 @@ from mppn_jax import archive as archive_lib
 from mppn_jax import dominance, metrics, negotiation, obs_norm, variation
 from mppn_jax.config import Knobs, StaticConfig
 from mppn_jax.negotiation import NegotiationState
+from mppn_jax.numerics import normalise, ordered_sum  # noqa: F401  (normalise: engine.normalise)
 from mppn_jax.problems import Problem
 from mppn_jax.selection import RANKINGS, USES_EPSILON, RankInputs, environmental_selection
 
@@ -60,17 +61,6 @@ class Engine(NamedTuple):
     init: callable
     step: callable
     front: callable
-
-
-def normalise(f: jax.Array, low: jax.Array, high: jax.Array):
-    """``g = (f - low) / (high - low)`` and the finite-row mask; invalid rows are zeroed.
-
-    Returns:
-        ``(g (n, M), valid (n,))``.
-    """
-    valid = jnp.all(jnp.isfinite(f), axis=1)
-    g = jnp.where(valid[:, None], (f - low) / (high - low), 0.0)
-    return g, valid
 
 
 def make_engine(static: StaticConfig, problem: Problem) -> Engine:
@@ -126,7 +116,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
             "mpsp": pm["mpsp"],
             "hv": pm["hv"],
             "sp": pm["sp"],
-            "mphv_normalised": jnp.sum(knobs.weights * hv_norm),
+            "mphv_normalised": ordered_sum(knobs.weights * hv_norm),
             "jain": metrics.adjusted_jain(hv_norm, knobs.jain_alpha),
             "front_size": jnp.sum(front),
             "consensus_size": jnp.sum(consensus),
@@ -188,7 +178,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         party_front = jnp.stack(
             [dominance.front_indices(dominance.party_columns(g_c, p), valid_c) for p in partition], axis=1
         )  # (2N, K)
-        violation = jnp.sum(jnp.where(valid_c[:, None], jnp.maximum(knobs.thresholds - g_c, 0.0), 0.0), axis=1)
+        violation = ordered_sum(jnp.where(valid_c[:, None], jnp.maximum(knobs.thresholds - g_c, 0.0), 0.0), axis=1)
         inputs = RankInputs(g=g_c, valid=valid_c, party_front=party_front, accept=accept,
                             violation=violation, partition=partition)
         dup = dominance.duplicates(g_c, valid_c, static.duplicate_tol)

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mppn_jax import dominance
+from mppn_jax.numerics import ordered_sum
 
 __all__ = [
     "hypervolume",
@@ -104,12 +105,12 @@ def _hv_rec(p: jax.Array, m: jax.Array) -> jax.Array:
     heights = z - jnp.concatenate([z[1:], jnp.zeros((1,), p.dtype)])  # (n,) >= 0
     if d == 2:
         x = jnp.where(ms, ps[:, 0], zero)  # (n,)
-        return jnp.sum(heights * jax.lax.cummax(x, axis=0))
+        return ordered_sum(heights * jax.lax.cummax(x, axis=0))
     idx = jnp.arange(n)
     prefix = (idx[None, :] <= idx[:, None]) & ms[None, :]  # (n, n): [j, i] row i in slice j
     rest = ps[:, :-1]  # (n, d-1), closed over -> the inner sort is not batched
     slices = jax.vmap(lambda mk: _hv_rec(rest, mk))(prefix)  # (n,)
-    return jnp.sum(heights * slices)
+    return ordered_sum(heights * slices)
 
 
 def hypervolume(points: jax.Array, mask: jax.Array | None = None) -> jax.Array:
@@ -175,7 +176,7 @@ def sparsity(points: jax.Array, mask: jax.Array | None = None) -> jax.Array:
     col_max = jnp.max(jnp.where(valid[:, None], points, -jnp.inf), axis=0)  # (m,)
     fill = jnp.where(count > 0, col_max, 0).astype(points.dtype)  # (m,)
     v = jnp.sort(jnp.where(valid[:, None], points, fill[None, :]), axis=0)  # (n, m)
-    total = jnp.sum(jnp.diff(v, axis=0) ** 2)  # ()
+    total = ordered_sum(ordered_sum(jnp.diff(v, axis=0) ** 2))  # ()
     denom = jnp.maximum(count - 1, 1).astype(points.dtype)
     return jnp.where(count >= 2, total / denom, jnp.zeros((), points.dtype))
 
@@ -200,7 +201,7 @@ def mphv(hvs: jax.Array, weights: jax.Array) -> jax.Array:
     Returns:
         Scalar.
     """
-    return jnp.sum(_as_float(weights) * _as_float(hvs))
+    return ordered_sum(_as_float(weights) * _as_float(hvs))
 
 
 def mpsp(sps: jax.Array, weights: jax.Array) -> jax.Array:
@@ -213,7 +214,7 @@ def mpsp(sps: jax.Array, weights: jax.Array) -> jax.Array:
     Returns:
         Scalar.
     """
-    return jnp.sum(_as_float(weights) * _as_float(sps))
+    return ordered_sum(_as_float(weights) * _as_float(sps))
 
 
 def party_front_metrics(
@@ -301,8 +302,8 @@ def adjusted_jain(hvs: jax.Array, alpha: float | jax.Array) -> jax.Array:
     """
     hvs = _as_float(hvs)
     k = hvs.shape[0]
-    s = jnp.sum(hvs)
-    sq = jnp.sum(hvs**2)
+    s = ordered_sum(hvs)
+    sq = ordered_sum(hvs**2)
     j_classic = jnp.where(sq > 0, s**2 / (k * jnp.where(sq > 0, sq, 1)), 0)
     den = s + jnp.asarray(alpha, hvs.dtype)
     scale = jnp.where(den > 0, s / jnp.where(den > 0, den, 1), 0)

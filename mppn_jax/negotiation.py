@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mppn_jax.numerics import divide
+
 
 @struct.dataclass
 class NegotiationState:
@@ -135,6 +137,6 @@ def update(
     num_parties = eps.shape[0]
     others = ~jnp.eye(num_parties, dtype=bool)  # [k, j]: j != k
     relax = jnp.any(failed[:, None] & others, axis=0)  # (K,) j relaxed by some failing k != j
-    relaxed = jnp.where(relax, jnp.minimum(eps / delta_epsilon, epsilon_max), eps)
+    relaxed = jnp.where(relax, jnp.minimum(divide(eps, delta_epsilon), epsilon_max), eps)
     new_eps = jnp.where(joint_size >= tau, shrunk, relaxed)
     return NegotiationState(epsilon=new_eps, prev_hv=hv)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mppn_jax import obs_norm as obs_norm_lib
+from mppn_jax.numerics import ordered_sum
 from mppn_jax.policy import Policy, make_policy
 from mppn_jax.problems import Problem
 
@@ -104,7 +105,7 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
     def evaluate(key, params):
         p, flat_theta, flat_keys = flat(key, params)
         f = run(episode, p, flat_theta, flat_keys)  # (P*E, M)
-        return jnp.mean(f.reshape(p, episodes_per_member, num_obj), axis=1)
+        return ordered_sum(f.reshape(p, episodes_per_member, num_obj), axis=1) / episodes_per_member
 
     def evaluate_normalised(key, params, norm):
         p, flat_theta, flat_keys = flat(key, params)
@@ -113,7 +114,7 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         per_member = jax.tree_util.tree_map(lambda x: x.reshape((p, episodes_per_member) + x.shape[1:]), stats)
         ones = jnp.ones((episodes_per_member,), bool)
         stats = jax.vmap(lambda s: obs_norm_lib.merge_rows(s, ones))(per_member)
-        return jnp.mean(f.reshape(p, episodes_per_member, num_obj), axis=1), stats
+        return ordered_sum(f.reshape(p, episodes_per_member, num_obj), axis=1) / episodes_per_member, stats
 
     return evaluate_normalised if obs_norm else evaluate
 

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from mppn_jax import dominance
+from mppn_jax.numerics import divide, ordered_sum
 
 
 class RankInputs(NamedTuple):
@@ -150,11 +151,11 @@ def crowding_distance(g: jax.Array, stratum: jax.Array, include: jax.Array) -> j
         span = v[end] - v[start]
         nxt = v[jnp.minimum(pos + 1, n - 1)]
         prv = v[jnp.maximum(pos - 1, 0)]
-        interior = jnp.where(span > 0, (nxt - prv) / jnp.where(span > 0, span, 1.0), 0.0)
+        interior = jnp.where(span > 0, divide(nxt - prv, jnp.where(span > 0, span, 1.0)), 0.0)
         d_sorted = jnp.where(first | last, jnp.inf, interior)
         return jnp.zeros((n,), g.dtype).at[order].set(d_sorted)
 
-    dist = jnp.sum(jax.vmap(per_objective, in_axes=1, out_axes=0)(g), axis=0)  # (n,)
+    dist = ordered_sum(jax.vmap(per_objective, in_axes=1, out_axes=0)(g), axis=0)  # (n,)
     return jnp.where(include, dist, 0.0)
 
 

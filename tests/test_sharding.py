@@ -1,8 +1,10 @@
 """1 device and 2 (forced host) devices give the same results.
 
 Runs in subprocesses because XLA's host device count is fixed when jax starts. Stated
-tolerance: bitwise for the pure-JAX envs, with observation normalisation on (MP-CargoRobot's
-default) and therefore its statistics merged across the devices' members; for MJX rollouts XLA partitions the batched
+tolerance: bitwise for the pure-JAX envs and the ``mujoco`` backend, at the demo's size and
+length (MP-CargoRobot, N = 64, G = 300, observation normalisation on) and on MP-HalfCheetah
+``mujoco`` (N = 16, G = 5, T = 100): every float sum and broadcast division the selection
+reads goes through ``mppn_jax.numerics``, which rounds alike in every compile; for MJX rollouts XLA partitions the batched
 contact/constraint math differently per device, and float32 episode means agree to 1e-4.
 """
 
@@ -18,10 +20,12 @@ import numpy as np
 EVOLVE = r"""
 import json, sys, jax
 from mppn_jax import Config, evolve
-r = evolve(Config(env="mp_cargorobot", population_size=8, generations=3, horizon=10,  # obs_norm on (its default)
-                  hidden_sizes=(16,), archive_size=16, progress=False))
+from mppn_jax.cli import DEMO
+r = evolve(Config(**DEMO, progress=False))  # the README's demo: mp_cargorobot, N = 64, G = 300, obs_norm on
 print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.tolist(),
-                  "population": r.population.tolist(), "mphv": r.history["mphv"].tolist()}))
+                  "population": r.population.tolist(), "mphv": r.history["mphv"].tolist(),
+                  "population_hv": r.history["population_hv"].tolist(), "epsilon": r.history["epsilon"].tolist(),
+                  "front": r.front_objectives.tolist(), "consensus": r.consensus_indices.tolist()}))
 """
 
 EVALUATE = r"""
@@ -55,7 +59,7 @@ def _run_on_one_and_two_devices(script):
 def test_evolve_is_bitwise_identical_on_one_and_two_devices():
     one, two = _run_on_one_and_two_devices(EVOLVE)
     assert one["devices"] == 1 and two["devices"] == 2
-    for k in ("fitness", "population", "mphv"):
+    for k in ("fitness", "population", "mphv", "population_hv", "epsilon", "front", "consensus"):
         np.testing.assert_array_equal(np.array(one[k]), np.array(two[k]), err_msg=k)
 
 
@@ -68,10 +72,11 @@ def test_mjx_rollout_agrees_on_one_and_two_devices():
 NATIVE = r"""
 import json, jax
 from mppn_jax import Config, evolve
-r = evolve(Config(env="mp_halfcheetah", env_options={"backend": "mujoco"}, population_size=4, generations=2,
-                  horizon=10, hidden_sizes=(8,), archive_size=8, progress=False))
+r = evolve(Config(env="mp_halfcheetah", env_options={"backend": "mujoco"}, population_size=16, generations=5,
+                  horizon=100, progress=False))
 print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.tolist(),
-                  "population": r.population.tolist(), "shardable": r.problem.info["shardable"]}))
+                  "population": r.population.tolist(), "shardable": r.problem.info["shardable"],
+                  "population_hv": r.history["population_hv"].tolist(), "epsilon": r.history["epsilon"].tolist()}))
 """
 
 
@@ -81,5 +86,5 @@ def test_mujoco_backend_splits_over_devices_with_identical_results():
     and thread count, so results do not depend on the device count."""
     one, two = _run_on_one_and_two_devices(NATIVE)
     assert two["devices"] == 2 and two["shardable"] is True
-    for k in ("fitness", "population"):
+    for k in ("fitness", "population", "population_hv", "epsilon"):
         np.testing.assert_array_equal(np.array(one[k]), np.array(two[k]), err_msg=k)
