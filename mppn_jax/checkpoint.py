@@ -1,9 +1,14 @@
 """Atomic, pickle-free persistence: checkpoints (npz) and results (JSON + npz).
 
 A checkpoint holds the ``EvolutionState`` leaves (by tree path), the host loop's PRNG key, the
-metric history so far and the config as JSON; ``np.load(..., allow_pickle=False)`` reads it.
-Every file is written to a temporary name in the same folder and moved into place with
-``os.replace``, so a crash never leaves a half-written file under the final name.
+metric history so far, the config as JSON and a header (format, generation, library versions);
+``np.load(..., allow_pickle=False)`` reads it. Every file is written to a temporary name in the
+same folder and moved into place with ``os.replace``, so a crash never leaves a half-written
+file under the final name; the file then gets the user's umask (``mkstemp`` creates 0600).
+
+Reading is in two steps so that a bad file is reported before anything compiles:
+:func:`read_header` opens the file and returns its config and generation (or raises a one-line
+``CheckpointError``), and :func:`load_checkpoint` fills a state template from it.
 """
 
 from __future__ import annotations
@@ -16,6 +21,20 @@ from typing import Any, Dict, Tuple
 import jax
 import numpy as np
 
+from mppn_jax.config import ConfigError
+
+FORMAT = "mppn-jax-checkpoint/1"
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint file is missing, unreadable, not ours, or does not fit the run."""
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
 
 def atomic_write_bytes(path: str, write) -> None:
     """Call ``write(fileobj)`` on a temp file next to ``path``, then rename it to ``path``."""
@@ -23,6 +42,7 @@ def atomic_write_bytes(path: str, write) -> None:
     os.makedirs(directory, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=directory)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())  # like any file the user creates (mkstemp: 0600)
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
@@ -47,7 +67,8 @@ def _leaf_names(tree) -> list:
     return [jax.tree_util.keystr(p) for p, _ in paths]
 
 
-def save_checkpoint(path: str, state, loop_key, history: Dict[str, list], config_json: str) -> None:
+def save_checkpoint(path: str, state, loop_key, history: Dict[str, list], config_json: str,
+                    versions: Dict[str, Any] | None = None) -> None:
     """Write a checkpoint atomically.
 
     Args:
@@ -56,6 +77,7 @@ def save_checkpoint(path: str, state, loop_key, history: Dict[str, list], config
         loop_key: the host loop's key *after* the last completed generation.
         history: per-generation metrics so far (lists of arrays).
         config_json: the run config as JSON text.
+        versions: the library versions that wrote it (compared on resume).
     """
     leaves = jax.device_get(jax.tree_util.tree_leaves(state))
     arrays = {f"state/{name}": np.asarray(x) for name, x in zip(_leaf_names(state), leaves)}
@@ -63,7 +85,45 @@ def save_checkpoint(path: str, state, loop_key, history: Dict[str, list], config
     for name, values in history.items():
         arrays[f"history/{name}"] = np.asarray(values)
     arrays["config_json"] = np.array(config_json)
+    arrays["header_json"] = np.array(json.dumps({
+        "format": FORMAT,
+        "generation": int(jax.device_get(state.generation)),
+        "versions": dict(versions or {}),
+    }))
     atomic_savez(path, **arrays)
+
+
+def read_header(path: str) -> Dict[str, Any]:
+    """Open a checkpoint and return ``{"config": dict, "generation": int, "versions": dict}``.
+
+    Raises:
+        CheckpointError: one line saying what is wrong with the file (missing, a folder,
+            truncated or not a zip, not written by mppn-jax).
+    """
+    what = f"resume: {path}"
+    if not os.path.exists(path):
+        raise CheckpointError(f"{what}: no such file; allowed: a checkpoint.npz written by a run")
+    if os.path.isdir(path):
+        raise CheckpointError(f"{what}: is a folder; allowed: a checkpoint.npz (e.g. {os.path.join(path, 'checkpoint.npz')})")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            files = set(data.files)
+            if "config_json" not in files or "loop_key" not in files or not any(f.startswith("state/") for f in files):
+                raise CheckpointError(f"{what}: not an mppn-jax checkpoint (no config, key or state inside)")
+            config = json.loads(str(data["config_json"]))
+            header = json.loads(str(data["header_json"])) if "header_json" in files else {}
+            generation = int(header["generation"]) if "generation" in header else int(data["state/.generation"])
+    except CheckpointError:
+        raise
+    except Exception as e:  # zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError, JSON errors
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise CheckpointError(f"{what}: not a readable checkpoint (truncated, or not an npz: {type(e).__name__}: "
+                              f"{reason[:80]})") from None
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{what}: not an mppn-jax checkpoint (its config is not an object)")
+    if header.get("format", FORMAT) != FORMAT:
+        raise CheckpointError(f"{what}: format {header.get('format')!r}; allowed: {FORMAT!r}")
+    return {"config": config, "generation": generation, "versions": header.get("versions", {})}
 
 
 def load_checkpoint(path: str, state_template) -> Tuple[Any, np.ndarray, Dict[str, np.ndarray], str]:
@@ -77,8 +137,18 @@ def load_checkpoint(path: str, state_template) -> Tuple[Any, np.ndarray, Dict[st
         ``(state, loop_key, history, config_json)``.
 
     Raises:
-        ValueError: the file does not match the template's structure or shapes.
+        CheckpointError: the file does not match the template's structure or shapes, or
+            cannot be read.
     """
+    try:
+        return _load(path, state_template)
+    except CheckpointError:
+        raise
+    except Exception as e:
+        raise CheckpointError(f"resume: {path}: unreadable or truncated ({type(e).__name__}: {e})") from None
+
+
+def _load(path: str, state_template):
     with np.load(path, allow_pickle=False) as data:
         names = _leaf_names(state_template)
         template_leaves, treedef = jax.tree_util.tree_flatten(state_template)
@@ -86,10 +156,12 @@ def load_checkpoint(path: str, state_template) -> Tuple[Any, np.ndarray, Dict[st
         for name, t in zip(names, template_leaves):
             key = f"state/{name}"
             if key not in data:
-                raise ValueError(f"checkpoint {path}: missing {key}; was it written by another config?")
+                raise CheckpointError(f"resume: {path}: the checkpoint's state does not fit this run (no {key}); "
+                                      "it was written by another config or version")
             arr = data[key]
             if arr.shape != tuple(t.shape):
-                raise ValueError(f"checkpoint {path}: {key} has shape {arr.shape}, expected {tuple(t.shape)}")
+                raise CheckpointError(f"resume: {path}: the checkpoint's state does not fit this run ({key} has shape "
+                                      f"{arr.shape}, this run's is {tuple(t.shape)}); it was written by another config or version")
             leaves.append(jax.numpy.asarray(arr, dtype=t.dtype))
         history = {k[len("history/"):]: data[k] for k in data.files if k.startswith("history/")}
         return (

@@ -2,13 +2,19 @@
 
 Precedence: built-in defaults < ``--config FILE`` (JSON with ``Config`` fields) < flags.
 With no ``--env`` (and none in the config file) it runs the built-in demo: ``mppn`` on
-MP-CargoRobot, sized to finish in about a minute on a 2-core CPU.
+MP-CargoRobot, sized to finish in about a minute on a 2-core CPU. With ``--resume CKPT`` the
+checkpoint's own config is the base instead, and ``--out`` defaults to the checkpoint's folder.
+
+Exit codes: 0 done; 2 a bad value or file (one line on stderr, before anything compiles);
+130 / 143 stopped by SIGINT / SIGTERM (results and checkpoint of the generations done written).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 
 DEMO = {"env": "mp_cargorobot", "population_size": 64, "generations": 300}
@@ -72,20 +78,24 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--horizon", type=int, help="T, control steps per episode (default: the env's)")
     run.add_argument("--seed", type=int, help="run seed (same config + seed = same results)")
     run.add_argument("--config", metavar="FILE", help="JSON file with Config fields (flags override it)")
-    run.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint.npz of the same config")
+    run.add_argument("--resume", metavar="CHECKPOINT",
+                     help="continue the run that wrote CHECKPOINT, with its config; only --generations, "
+                          "--checkpoint-every and --no-progress may change (--out defaults to its folder)")
+    run.add_argument("--overwrite", action="store_true", help="allow --out to name a folder that already holds a run")
     run.add_argument("--checkpoint-every", type=int, help="checkpoint every k generations (0 = end only)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
-    run.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    run.add_argument("--out", metavar="DIR", help="output folder (required unless --resume)")
     return parser
 
 
 def config_from_args(args):
     from mppn_jax.config import Config
 
-    fields = {}
+    from mppn_jax.checkpoint import read_header
+
+    fields = dict(read_header(args.resume)["config"]) if args.resume else {}
     if args.config:
-        with open(args.config) as fh:
-            fields.update(json.load(fh))
+        fields.update(read_config_file(args.config))
     if args.env is None and "env" not in fields:
         fields = {**DEMO, **fields}
     flags = {
@@ -120,6 +130,33 @@ def config_from_args(args):
     return Config.from_dict(fields)
 
 
+def read_config_file(path: str) -> dict:
+    """The fields of a ``--config`` JSON file.
+
+    Raises:
+        ConfigError: one line, for a missing or unreadable file, malformed JSON, or JSON that
+            is not an object.
+    """
+    from mppn_jax.config import ConfigError
+
+    what = f"--config {path}"
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+    except FileNotFoundError:
+        raise ConfigError(f"{what}: no such file; allowed: a JSON file with Config fields") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{what}: cannot be read ({getattr(e, 'strerror', None) or e})") from None
+    try:
+        fields = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{what}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+    if not isinstance(fields, dict):
+        raise ConfigError(f"{what}: holds a JSON {type(fields).__name__}; allowed: a JSON object of Config fields, "
+                          'e.g. {"env": "mp_ftn", "generations": 50}')
+    return fields
+
+
 def summary(result) -> str:
     f = result.final
     c = result.config
@@ -145,15 +182,28 @@ def summary(result) -> str:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.out is None and args.resume is None:
+        parser.error("the following arguments are required: --out (unless --resume)")
     from mppn_jax.config import ConfigError
     from mppn_jax.evolve import evolve
 
+    out = args.out if args.out is not None else os.path.dirname(os.path.abspath(args.resume))
     try:
         config = config_from_args(args)
-        result = evolve(config, resume=args.resume, out_dir=args.out)
+        result = evolve(config, resume=args.resume, out_dir=out, overwrite=args.overwrite)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before the loop's handler is installed (import, compile)
+        print("interrupted before the first generation; nothing written", file=sys.stderr)
+        return 130
+    f = result.final
+    if f.get("interrupted"):
+        ckpt = os.path.join(out, "checkpoint.npz")
+        print(f"interrupted ({f['signal']}) after generation {f['generations']} of {result.config.generations}: "
+              f"results and checkpoint written to {out}; resume with: python -m mppn_jax run --resume {ckpt}",
+              file=sys.stderr)
+        return 128 + int(getattr(signal, f["signal"]))
     print(summary(result))
-    print(f"wrote {args.out}/results.json, front.npz, checkpoint.npz, fronts.png, history.png")
+    print(f"wrote {out}/results.json, front.npz, checkpoint.npz, fronts.png, history.png")
     return 0

@@ -4,6 +4,13 @@ The loop splits the run key once per generation, calls the compiled step, record
 metrics, drives the progress bar and writes checkpoints every ``checkpoint_every`` generations.
 ``evolve(config, resume=path)`` continues from a checkpoint to a result identical to an
 uninterrupted run (same config, same seed ⇒ same results).
+
+Everything that can be wrong with the files around a run is checked before anything compiles
+(a one-line ``ConfigError``): the checkpoint (missing, truncated, not ours, another config or
+version, a target at or below its generation) and the output folder (a file, unwritable, or
+already holding a run: refused unless resuming it or ``overwrite=True``). SIGINT / SIGTERM
+stop the loop at the next generation boundary and write the checkpoint and results of the
+generations done (``final["interrupted"]``); a second signal aborts at once.
 """
 
 from __future__ import annotations
@@ -12,6 +19,10 @@ import dataclasses
 import json
 import os
 import platform
+import signal
+import sys
+import tempfile
+import threading
 import time
 from typing import Any, Dict, Optional
 
@@ -28,6 +39,10 @@ from mppn_jax.rollout import env_problem
 
 # Fields that may differ between a checkpointed run and the run that resumes it.
 RESUMABLE_CHANGES = ("generations", "progress", "checkpoint_every")
+# Versions a checkpoint must share with the run that resumes it (bitwise resume needs them).
+RESUME_VERSIONS = ("mppn_jax", "jax", "jaxlib", "mujoco")
+# Files whose presence marks a folder as holding a run.
+RUN_FILES = ("results.json", "checkpoint.npz", "front.npz")
 
 
 def make_env(config: Config):
@@ -285,7 +300,10 @@ class Result:
 def versions() -> Dict[str, str]:
     import mujoco
 
+    from mppn_jax import __version__
+
     return {
+        "mppn_jax": __version__,
         "python": platform.python_version(),
         "jax": jax.__version__,
         "jaxlib": jax.lib.__version__ if hasattr(jax.lib, "__version__") else "",
@@ -343,56 +361,162 @@ def true_front_metrics(problem: Problem, weights: np.ndarray) -> Optional[Dict[s
         g, jnp.ones((g.shape[0],), bool), problem.partition, jnp.asarray(weights, jnp.float32),
         raw_scale=jnp.asarray(scale, jnp.float32),
     )
-    return {"mphv": float(pm["mphv"]), "hv": np.asarray(pm["hv"]).tolist(), "mpsp": float(pm["mpsp"])}
+    hv = pm["hv"]
+    if problem.true_front_hv is not None:  # exact: a sampled continuous front's HV is low (a staircase)
+        hv = jnp.asarray(problem.true_front_hv, jnp.float32) * jnp.asarray(scale, jnp.float32)
+    mphv = metrics.mphv(hv, jnp.asarray(weights, jnp.float32))
+    return {"mphv": float(mphv), "hv": np.asarray(hv).tolist(), "mpsp": float(pm["mpsp"])}
 
 
-def _check_resume(config: Config, saved_json: str) -> None:
-    saved = json.loads(saved_json)
+def check_resume(config: Config, header: Dict[str, Any], path: str) -> None:
+    """Refuse a resume the checkpoint cannot serve, before anything compiles.
+
+    Args:
+        config: the resolved config of the resuming run.
+        header: :func:`checkpoint.read_header` of the checkpoint.
+        path: the checkpoint's path (for the message).
+
+    Raises:
+        ConfigError: fields other than ``RESUMABLE_CHANGES`` differ, the library versions
+            differ, or ``config.generations`` is not above the checkpoint's generation.
+    """
+    saved = header["config"]
     now = config.to_dict()
     diff = sorted(k for k in now if k not in RESUMABLE_CHANGES and saved.get(k) != now[k])
+    diff += sorted(f"versions.{k}" for k in RESUME_VERSIONS
+                   if k in header["versions"] and header["versions"][k] != versions().get(k))
     if diff:
+        shown = ", ".join(f"{k}: {saved.get(k)!r} there, {now.get(k)!r} here" for k in diff[:3] if not k.startswith("versions."))
         raise ConfigError(
-            f"resume: the checkpoint was written by a different config (fields {diff} differ); "
-            f"only {list(RESUMABLE_CHANGES)} may change"
+            f"resume: the checkpoint was written by a different config (fields {diff} differ"
+            f"{'; ' + shown if shown else ''}); only {list(RESUMABLE_CHANGES)} may change"
+        )
+    done = header["generation"]
+    if config.generations <= done:
+        raise ConfigError(
+            f"config.generations: got {config.generations}; allowed: more than {done}, the generation of "
+            f"{path} (pass --generations N to extend the run)"
         )
 
 
+def check_out_dir(out_dir: str, resume: Optional[str] = None, overwrite: bool = False) -> None:
+    """Make sure results can be written to ``out_dir`` and would destroy nothing, before
+    anything compiles. Creates the folder.
+
+    Raises:
+        ConfigError: ``out_dir`` is a file or under one, cannot be written, or already holds a
+            run that is neither the one being resumed nor allowed to be replaced.
+    """
+    what = f"out_dir: {out_dir}"
+    path = os.path.abspath(out_dir)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ConfigError(f"{what}: is a file; allowed: a folder (new, empty, or the run being resumed)")
+    parent = path
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ConfigError(f"{what}: {parent} is a file, not a folder; allowed: a path of folders")
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        raise ConfigError(f"{what}: cannot write there ({e.strerror or e}); allowed: a writable folder") from None
+    held = [f for f in RUN_FILES if os.path.exists(os.path.join(path, f))]
+    if not held or overwrite:
+        return
+    if resume is not None and os.path.samefile(os.path.dirname(os.path.abspath(resume)), path):
+        return
+    raise ConfigError(
+        f"{what}: already holds a run ({', '.join(held)}); pass --resume {os.path.join(out_dir, 'checkpoint.npz')} "
+        "to continue it, --overwrite (overwrite=True) to replace it, or another --out"
+    )
+
+
+class _StopOnSignal:
+    """SIGINT / SIGTERM set ``signum`` for the loop to stop at the next generation boundary;
+    the handlers then fall back to the OS default, so a second signal ends the process at once
+    (even inside a long XLA call). Installed only in the main thread."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum = None
+        self._previous = {}
+
+    def _handle(self, signum, frame):
+        self.signum = signum
+        for s in self.SIGNALS:
+            signal.signal(s, signal.SIG_DFL)
+        print(f"\n{signal.Signals(signum).name}: stopping after this generation and writing the results "
+              "(send it again to abort at once)", file=sys.stderr, flush=True)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        return False
+
+
 def evolve(
-    config: Config,
+    config: Optional[Config],
     problem: Optional[Problem] = None,
     resume: Optional[str] = None,
     out_dir: Optional[str] = None,
+    overwrite: bool = False,
 ) -> Result:
     """Run MPPN-MORL (or the ablation) as the config says.
 
     Args:
         config: the run config (validated on construction; checked against the problem here,
-            before anything compiles).
+            before anything compiles). ``None`` with ``resume``: the checkpoint's own config.
         problem: optional explicit problem (e.g. ``function_problem(fn, ...)``); default: the
             one ``config.env`` names.
-        resume: path of a checkpoint (``.npz``) to continue from.
+        resume: path of a checkpoint (``.npz``) to continue from; only ``RESUMABLE_CHANGES``
+            may differ from the config that wrote it, and ``config.generations`` must exceed
+            its generation.
         out_dir: if given, write ``results.json``, ``front.npz``, ``checkpoint.npz`` and plots.
+            A folder that already holds a run is refused unless it is the one being resumed or
+            ``overwrite`` is set.
+        overwrite: allow replacing the run in ``out_dir``.
 
     Returns:
-        A ``Result``.
+        A ``Result``; ``final["interrupted"]`` is true when SIGINT / SIGTERM stopped the loop
+        early (the checkpoint and results of the generations done are written).
+
+    Raises:
+        ConfigError: a bad value, checkpoint or output folder (one line, before compiling).
     """
+    header = ckpt.read_header(resume) if resume is not None else None
+    if config is None:
+        if header is None:
+            raise ConfigError("config: got None; allowed: a Config, or None together with resume=CHECKPOINT")
+        config = Config.from_dict(header["config"])
     if problem is None:
         config = resolve_defaults(config)
         problem = _cached_problem(config)
     else:
         config = config.with_defaults(problem.info.get("recommended"))
     static, knobs, eps_init = resolve(config, problem)
+    if header is not None:
+        check_resume(config, header, resume)
+    if out_dir:
+        check_out_dir(out_dir, resume, overwrite)
     engine, init_fn, step_fn, front_fn = jitted_engine(static, problem)
     config_json = json.dumps(config.to_dict())
     ckpt_path = os.path.join(out_dir, "checkpoint.npz") if out_dir else None
+    ver = versions()
 
     key_init, loop_key = jax.random.split(jax.random.PRNGKey(config.seed))
     history: Dict[str, list] = {}
     t0 = time.perf_counter()
     if resume is not None:
         template = jax.eval_shape(engine.init, key_init, knobs, eps_init)
-        state, saved_key, saved_hist, saved_json = ckpt.load_checkpoint(resume, template)
-        _check_resume(config, saved_json)
+        state, saved_key, saved_hist, _ = ckpt.load_checkpoint(resume, template)
         loop_key = jnp.asarray(saved_key, dtype=loop_key.dtype)
         history = {k: list(v) for k, v in saved_hist.items()}
     else:
@@ -416,32 +540,58 @@ def evolve(
 
         bar = tqdm(total=config.generations, initial=min(start, config.generations), desc=problem.name, unit="gen", mininterval=0.5)
     t_run = time.perf_counter()
-    for gen in range(start, config.generations):
-        loop_key, key = jax.random.split(loop_key)
-        state, m = compiled(state, key, knobs)
-        m = jax.device_get(m)
-        for k, v in m.items():
-            history.setdefault(k, []).append(np.asarray(v))
+    done = start
+    stop = _StopOnSignal()
+    # The handlers stay in place while the results are written: after a first signal, a second
+    # one meets the OS default and ends the process at once.
+    with stop:
+        for gen in range(start, config.generations):
+            if stop.signum is not None:
+                break
+            loop_key, key, state, done = _generation(
+                compiled, state, loop_key, knobs, history, bar, t_run, start, gen, ckpt_path, config, config_json, ver)
+        interrupted = stop.signum is not None and done < config.generations
+        jax.block_until_ready(state)
+        run_s = time.perf_counter() - t_run
         if bar is not None:
-            elapsed = time.perf_counter() - t_run
-            bar.set_postfix(
-                mphv=f"{float(m['mphv']):.4g}",
-                front=int(m["front_size"]),
-                consensus=int(m["consensus_size"]),
-                eps="/".join(f"{e:.3f}" for e in np.asarray(m["epsilon"])),
-                gens_s=f"{(gen + 1 - start) / max(elapsed, 1e-9):.2f}",
-            )
-            bar.update(1)
-        done = gen + 1
-        if ckpt_path and config.checkpoint_every and done % config.checkpoint_every == 0:
-            ckpt.save_checkpoint(ckpt_path, state, loop_key, history, config_json)
-    jax.block_until_ready(state)
-    run_s = time.perf_counter() - t_run
-    if bar is not None:
-        bar.close()
-    if ckpt_path:
-        ckpt.save_checkpoint(ckpt_path, state, loop_key, history, config_json)
+            bar.close()
+        if ckpt_path:
+            ckpt.save_checkpoint(ckpt_path, state, loop_key, history, config_json, ver)
+        result = _result(config, problem, static, knobs, front_fn, state, history, start, done, run_s, init_s,
+                         compile_s, step_flops)
+        result.final["interrupted"] = bool(interrupted)
+        result.final["signal"] = signal.Signals(stop.signum).name if interrupted else None
+        if out_dir:
+            result.save(out_dir)
+    return result
 
+
+def _generation(compiled, state, loop_key, knobs, history, bar, t_run, start, gen, ckpt_path, config, config_json, ver):
+    """One generation of the host loop: step, record, progress, periodic checkpoint."""
+    loop_key, key = jax.random.split(loop_key)
+    state, m = compiled(state, key, knobs)
+    m = jax.device_get(m)
+    for k, v in m.items():
+        history.setdefault(k, []).append(np.asarray(v))
+    if bar is not None:
+        elapsed = time.perf_counter() - t_run
+        bar.set_postfix(
+            mphv=f"{float(m['mphv']):.4g}",
+            front=int(m["front_size"]),
+            consensus=int(m["consensus_size"]),
+            eps="/".join(f"{e:.3f}" for e in np.asarray(m["epsilon"])),
+            gens_s=f"{(gen + 1 - start) / max(elapsed, 1e-9):.2f}",
+        )
+        bar.update(1)
+    done = gen + 1
+    if ckpt_path and config.checkpoint_every and done % config.checkpoint_every == 0:
+        ckpt.save_checkpoint(ckpt_path, state, loop_key, history, config_json, ver)
+    return loop_key, key, state, done
+
+
+def _result(config, problem, static, knobs, front_fn, state, history, start, done, run_s, init_s, compile_s,
+            step_flops) -> Result:
+    """The ``Result`` of the state a run ended with."""
     mask, consensus, fm = jax.device_get(front_fn(state, knobs))
     mask, consensus = np.asarray(mask), np.asarray(consensus)
     st = jax.device_get(state)
@@ -490,7 +640,7 @@ def evolve(
         count = float(st.obs_stats.count)
         obs_stats = {"count": count, "mean": np.asarray(st.obs_stats.mean),
                      "var": np.asarray(st.obs_stats.m2) / max(count, 1.0)}
-    gens_run = config.generations - start
+    gens_run = done - start
     result = Result(
         config=config,
         problem=problem,
@@ -519,6 +669,4 @@ def evolve(
         archive_norm=rows(st.archive.norm, arch_valid),
         obs_stats=obs_stats,
     )
-    if out_dir:
-        result.save(out_dir)
     return result

@@ -70,8 +70,6 @@ def test_the_sampled_front_alone_is_low_by_the_staircase():
     assert 1.002 < exact / sampled < 1.004
 
 
-@pytest.mark.xfail(strict=True, reason="evolve.true_front_metrics does not read Problem.true_front_hv yet "
-                                       "(an evolve.py edit handed to its owner); remove this mark with it")
 def test_evolve_true_front_metrics_use_the_exact_hv():
     from mppn_jax.evolve import true_front_metrics
 
