@@ -383,8 +383,9 @@ def check_resume(config: Config, header: Dict[str, Any], path: str) -> None:
     saved = header["config"]
     now = config.to_dict()
     diff = sorted(k for k in now if k not in RESUMABLE_CHANGES and saved.get(k) != now[k])
+    mine = versions()
     diff += sorted(f"versions.{k}" for k in RESUME_VERSIONS
-                   if k in header["versions"] and header["versions"][k] != versions().get(k))
+                   if k in header["versions"] and header["versions"][k] != mine.get(k))
     if diff:
         shown = ", ".join(f"{k}: {saved.get(k)!r} there, {now.get(k)!r} here" for k in diff[:3] if not k.startswith("versions."))
         raise ConfigError(
@@ -548,7 +549,7 @@ def evolve(
         for gen in range(start, config.generations):
             if stop.signum is not None:
                 break
-            loop_key, key, state, done = _generation(
+            loop_key, state, done = _generation(
                 compiled, state, loop_key, knobs, history, bar, t_run, start, gen, ckpt_path, config, config_json, ver)
         interrupted = stop.signum is not None and done < config.generations
         jax.block_until_ready(state)
@@ -586,7 +587,7 @@ def _generation(compiled, state, loop_key, knobs, history, bar, t_run, start, ge
     done = gen + 1
     if ckpt_path and config.checkpoint_every and done % config.checkpoint_every == 0:
         ckpt.save_checkpoint(ckpt_path, state, loop_key, history, config_json, ver)
-    return loop_key, key, state, done
+    return loop_key, state, done
 
 
 def _result(config, problem, static, knobs, front_fn, state, history, start, done, run_s, init_s, compile_s,
