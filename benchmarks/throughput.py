@@ -44,7 +44,8 @@ import mujoco.rollout
 import numpy as np
 
 import envs
-from mppn_jax.config import Config, resolve
+from mppn_jax.config import Config
+from mppn_jax.knobs import resolve
 from mppn_jax.evolve import compiler_options, jitted_engine, replicated_sharding, uses_devices, versions
 from mppn_jax.rollout import env_problem
 

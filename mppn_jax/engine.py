@@ -24,7 +24,7 @@ from flax import struct
 
 from mppn_jax import archive as archive_lib
 from mppn_jax import dominance, metrics, negotiation, obs_norm, variation
-from mppn_jax.config import Knobs, StaticConfig
+from mppn_jax.knobs import Knobs, StaticConfig
 from mppn_jax.negotiation import NegotiationState
 from mppn_jax.numerics import normalise, ordered_sum  # noqa: F401  (normalise: engine.normalise)
 from mppn_jax.problems import Problem
@@ -86,7 +86,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         return jnp.stack([metrics.hypervolume(dominance.party_columns(g, p), valid) for p in partition])
 
     def acceptance(g, valid, epsilon, knobs):
-        ref = negotiation.reference_point(g, valid, knobs.ref_fixed, knobs.ref_values)
+        ref = negotiation.reference_point(g, valid, knobs.tables.ref_fixed, knobs.tables.ref_values)
         return negotiation.acceptance(g, valid, ref, epsilon, member)  # (n, K)
 
     def scored_sets(g, valid, epsilon, knobs):
@@ -95,8 +95,8 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         accept = acceptance(g, valid, epsilon, knobs)
         # A party with a fixed reference and ε_max = 0 is a hard constraint (SPEC §3, App. E.2):
         # a member it rejects is not a solution, so it is left out of the front as well.
-        fixed_party = jnp.all(jnp.where(jnp.asarray(member), knobs.ref_fixed[None, :], True), axis=1)  # (K,)
-        hard = fixed_party & (knobs.epsilon_max <= 0)
+        fixed_party = jnp.all(jnp.where(jnp.asarray(member), knobs.tables.ref_fixed[None, :], True), axis=1)  # (K,)
+        hard = fixed_party & (knobs.params.epsilon_max <= 0)
         feasible = valid & jnp.all(accept | ~hard[None, :], axis=1)
         nd = dominance.mp_nondominated(g, partition, feasible)
         front = nd & ~dominance.duplicates(g, nd, static.duplicate_tol)
@@ -108,16 +108,16 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         # The run's tolerance, not the metrics' default: what the front counts as one solution,
         # each party's L_k counts as one too (and nothing else).
         tol = static.duplicate_tol
-        pm = metrics.party_front_metrics(g, front, partition, knobs.weights, raw_scale=scale, duplicate_tol=tol)
-        cm = metrics.party_front_metrics(g, consensus, partition, knobs.weights, raw_scale=scale, duplicate_tol=tol)
+        pm = metrics.party_front_metrics(g, front, partition, knobs.params.weights, raw_scale=scale, duplicate_tol=tol)
+        cm = metrics.party_front_metrics(g, consensus, partition, knobs.params.weights, raw_scale=scale, duplicate_tol=tol)
         hv_norm = pm["hv"] / raw_scale
         return {
             "mphv": pm["mphv"],
             "mpsp": pm["mpsp"],
             "hv": pm["hv"],
             "sp": pm["sp"],
-            "mphv_normalised": ordered_sum(knobs.weights * hv_norm),
-            "jain": metrics.adjusted_jain(hv_norm, knobs.jain_alpha),
+            "mphv_normalised": ordered_sum(knobs.params.weights * hv_norm),
+            "jain": metrics.adjusted_jain(hv_norm, knobs.params.jain_alpha),
             "front_size": jnp.sum(front),
             "consensus_size": jnp.sum(consensus),
             "consensus_mphv": cm["mphv"],
@@ -125,7 +125,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         }, front, consensus
 
     def bounds(knobs):
-        return (knobs.clip_low, knobs.clip_high) if static.clip else None
+        return (knobs.tables.clip_low, knobs.tables.clip_high) if static.clip else None
 
     def evaluate(key, params, stats):
         """Objectives of ``params``; with obs_norm also their normaliser and the new stats."""
@@ -142,7 +142,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         key_pop, key_eval = jax.random.split(key)
         pop = problem.init(key_pop, n)
         if static.clip:
-            pop = jnp.clip(pop, knobs.clip_low, knobs.clip_high)
+            pop = jnp.clip(pop, knobs.tables.clip_low, knobs.tables.clip_high)
         if static.obs_norm:
             # A calibration rollout first: the initial members are then evaluated under the
             # statistics of their own observations, as their offspring will be, instead of
@@ -153,23 +153,23 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         else:
             stats = None
         f, norm, stats = evaluate(key_eval, pop, stats)
-        g, valid = normalise(f, knobs.low, knobs.high)
+        g, valid = normalise(f, knobs.tables.low, knobs.tables.high)
         arch = archive_lib.update(
             archive_lib.empty(static.archive_size, static.num_params, static.num_objectives,
                               static.observation_size if static.obs_norm else None),
-            pop, f, valid, knobs.low, knobs.high, partition, static.duplicate_tol, norm,
+            pop, f, valid, knobs.tables.low, knobs.tables.high, partition, static.duplicate_tol, norm,
         )
         neg = NegotiationState(epsilon=jnp.asarray(epsilon_init, jnp.float32), prev_hv=party_hv(g, valid))
         return EvolutionState(jnp.int32(0), pop, f, valid, neg, arch, stats, norm)
 
     def step(state: EvolutionState, key, knobs: Knobs):
         key_var, key_eval = jax.random.split(key)
-        offspring = vary(key_var, state.population, knobs, bounds(knobs))
+        offspring = vary(key_var, state.population, knobs.params, bounds(knobs))
         f_off, norm_off, stats = evaluate(key_eval, offspring, state.obs_stats)  # (N, M)
 
         params_c = jnp.concatenate([state.population, offspring])  # (2N, D)
         f_c = jnp.concatenate([state.fitness, f_off])  # (2N, M)
-        g_c, valid_c = normalise(f_c, knobs.low, knobs.high)
+        g_c, valid_c = normalise(f_c, knobs.tables.low, knobs.tables.high)
 
         eps = state.negotiation.epsilon
         accept = acceptance(g_c, valid_c, eps, knobs)  # (2N, K)
@@ -178,7 +178,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         party_front = jnp.stack(
             [dominance.front_indices(dominance.party_columns(g_c, p), valid_c) for p in partition], axis=1
         )  # (2N, K)
-        violation = ordered_sum(jnp.where(valid_c[:, None], jnp.maximum(knobs.thresholds - g_c, 0.0), 0.0), axis=1)
+        violation = ordered_sum(jnp.where(valid_c[:, None], jnp.maximum(knobs.tables.thresholds - g_c, 0.0), 0.0), axis=1)
         inputs = RankInputs(g=g_c, valid=valid_c, party_front=party_front, accept=accept,
                             violation=violation, partition=partition)
         dup = dominance.duplicates(g_c, valid_c, static.duplicate_tol)
@@ -194,13 +194,13 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         hv_pop = party_hv(g, valid)
         if uses_eps:
             neg = negotiation.update(
-                state.negotiation, joint_size, hv_pop, knobs.tau, knobs.delta_epsilon,
-                knobs.epsilon_min, knobs.epsilon_max,
+                state.negotiation, joint_size, hv_pop, knobs.params.tau, knobs.params.delta_epsilon,
+                knobs.params.epsilon_min, knobs.params.epsilon_max,
             )
         else:
             neg = NegotiationState(epsilon=eps, prev_hv=hv_pop)
         arch = archive_lib.update(
-            state.archive, offspring, f_off, valid_c[n:], knobs.low, knobs.high, partition, static.duplicate_tol,
+            state.archive, offspring, f_off, valid_c[n:], knobs.tables.low, knobs.tables.high, partition, static.duplicate_tol,
             norm_off,
         )
         m, _, _ = in_loop_metrics(g, valid, neg.epsilon, knobs)
@@ -217,7 +217,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
 
     def front(state: EvolutionState, knobs: Knobs):
         """``(front mask (N,), consensus mask (N,), metrics)`` of the population (SPEC §6)."""
-        g, valid = normalise(state.fitness, knobs.low, knobs.high)
+        g, valid = normalise(state.fitness, knobs.tables.low, knobs.tables.high)
         m, front_mask, consensus = in_loop_metrics(g, valid & state.valid, state.negotiation.epsilon, knobs)
         return front_mask, consensus, m
 

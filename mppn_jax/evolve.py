@@ -32,7 +32,8 @@ import numpy as np
 
 from mppn_jax import checkpoint as ckpt
 from mppn_jax import metrics
-from mppn_jax.config import Config, ConfigError, resolve
+from mppn_jax.config import Config, ConfigError
+from mppn_jax.knobs import resolve
 from mppn_jax.engine import make_engine
 from mppn_jax.problems import TEST_PROBLEMS, Problem
 from mppn_jax.rollout import env_problem
@@ -613,7 +614,7 @@ def _result(config, problem, static, knobs, front_fn, state, history, start, don
     episodes = (int(st.generation) + (2 if static.obs_norm else 1)) * config.population_size * config.episodes_per_member
     final["episodes"] = episodes
     final["env_steps"] = episodes * int(problem.info["horizon"]) if "horizon" in problem.info else None
-    true = true_front_metrics(problem, np.asarray(knobs.weights))
+    true = true_front_metrics(problem, np.asarray(knobs.params.weights))
     if true is not None:
         final["true_front"] = true
         final["mphv_fraction_of_true"] = float(final["mphv"]) / true["mphv"] if true["mphv"] > 0 else None
@@ -627,7 +628,7 @@ def _result(config, problem, static, knobs, front_fn, state, history, start, don
             else np.ones((problem.num_parties,))
         )
         am = metrics.party_front_metrics(
-            jnp.asarray(a_g, jnp.float32), None, problem.partition, knobs.weights,
+            jnp.asarray(a_g, jnp.float32), None, problem.partition, knobs.params.weights,
             raw_scale=jnp.asarray(scale, jnp.float32),
         )
         final["archive_mphv"] = float(am["mphv"])

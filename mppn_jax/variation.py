@@ -125,7 +125,7 @@ def sbx_pm(key: jax.Array, population: jax.Array, knobs, bounds: Tuple[jax.Array
     Args:
         key: PRNG key.
         population: ``(N, D)`` parents, best first.
-        knobs: ``sbx_eta``, ``sbx_prob`` (per mating), ``pm_eta``, ``pm_prob`` (per gene).
+        params: ``sbx_eta``, ``sbx_prob`` (per mating), ``pm_eta``, ``pm_prob`` (per gene).
         bounds: ``(xl, xu)`` broadcastable to ``(D,)``.
 
     Returns:

@@ -14,7 +14,8 @@ import pytest
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
 from mppn_jax import Config, evolve, selection
-from mppn_jax.config import ConfigError, resolve
+from mppn_jax.config import ConfigError
+from mppn_jax.knobs import resolve
 from mppn_jax.evolve import _cached_problem, jitted_engine
 from mppn_jax.selection import RankInputs
 
@@ -98,12 +99,12 @@ def test_thresholds_resolve_to_normalised_units_and_validate():
     problem = _cached_problem(cfg)
     _, knobs, _ = resolve(cfg, problem)
     safety = [i for p in problem.partition[1:] for i in p]
-    np.testing.assert_allclose(np.asarray(knobs.thresholds)[safety], 0.5)
-    assert np.all(np.isneginf(np.asarray(knobs.thresholds)[list(problem.partition[0])]))
+    np.testing.assert_allclose(np.asarray(knobs.tables.thresholds)[safety], 0.5)
+    assert np.all(np.isneginf(np.asarray(knobs.tables.thresholds)[list(problem.partition[0])]))
     lo, hi = np.asarray(problem.low)[safety], np.asarray(problem.high)[safety]
     d = tuple((lo + 0.25 * (hi - lo)).tolist())
     _, knobs, _ = resolve(cfg.replace(constraint_thresholds=d), problem)
-    np.testing.assert_allclose(np.asarray(knobs.thresholds)[safety], 0.25, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(knobs.tables.thresholds)[safety], 0.25, rtol=1e-5)
     with pytest.raises(ConfigError, match="constraint_thresholds"):
         resolve(cfg.replace(constraint_thresholds=(0.0,)), problem)
     with pytest.raises(ConfigError, match="hard_constraints.*needs 'mppn'"):

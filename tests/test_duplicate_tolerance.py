@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mppn_jax import Config, archive, dominance, function_problem, metrics
-from mppn_jax.config import resolve
+from mppn_jax.knobs import resolve
 from mppn_jax.engine import make_engine
 
 ONE_PARTY = ((0, 1),)
@@ -66,7 +66,7 @@ def test_points_1e7_apart_are_one_solution_for_the_engine_and_for_the_metrics():
     np.testing.assert_allclose(float(m_engine["hv"][0]), float(m_default["hv"][0]), rtol=1e-6)
     # The archive, fed the same points at the run's tolerance, keeps the same three.
     arch = archive.update(archive.empty(8, 2, 2), jnp.asarray(POINTS), jnp.asarray(POINTS),
-                          jnp.ones((4,), bool), knobs.low, knobs.high, ONE_PARTY, static.duplicate_tol)
+                          jnp.ones((4,), bool), knobs.tables.low, knobs.tables.high, ONE_PARTY, static.duplicate_tol)
     assert int(jnp.sum(arch.valid)) == 3
 
 

@@ -13,7 +13,7 @@ import pytest
 
 import envs
 from mppn_jax import Config, ConfigError, dtlz2, evolve, function_problem, zdt1
-from mppn_jax.config import resolve
+from mppn_jax.knobs import resolve
 from mppn_jax.engine import make_engine
 
 FTN5 = dict(env="mp_ftn", env_options={"depth": 5}, population_size=8, generations=4, progress=False,
@@ -94,7 +94,7 @@ def test_second_generation_and_new_knobs_do_not_recompile(small_engine):
     step = jax.jit(engine.step)
     s1, _ = step(state, jax.random.PRNGKey(1), knobs)
     s2, _ = step(s1, jax.random.PRNGKey(2), knobs)
-    step(s2, jax.random.PRNGKey(3), knobs.replace(F=jnp.float32(0.8), delta_epsilon=jnp.float32(0.7)))
+    step(s2, jax.random.PRNGKey(3), knobs.replace(params=knobs.params.replace(F=jnp.float32(0.8), delta_epsilon=jnp.float32(0.7))))
     assert step._cache_size() == 1
 
 

@@ -16,7 +16,7 @@ from jax.flatten_util import ravel_pytree
 
 import envs
 from mppn_jax import Config, ConfigError, evolve, obs_norm, zdt1
-from mppn_jax.config import resolve
+from mppn_jax.knobs import resolve
 from mppn_jax.evolve import _cached_problem, jitted_engine
 from mppn_jax.policy import make_policy
 

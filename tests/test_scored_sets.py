@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mppn_jax import Config, dtlz2, evolve, function_problem
-from mppn_jax.config import resolve
+from mppn_jax.knobs import resolve
 from mppn_jax.engine import make_engine
 from mppn_jax.selection import RANKINGS
 

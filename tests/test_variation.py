@@ -13,7 +13,7 @@ from pymoo.operators.mutation.pm import mut_pm
 
 from mppn_jax import Config, ConfigError, evolve, zdt1
 from mppn_jax import variation as var
-from mppn_jax.config import resolve
+from mppn_jax.knobs import resolve
 from mppn_jax.engine import make_engine
 
 
@@ -94,11 +94,11 @@ def test_sbx_pm_offspring_stay_in_the_box_and_copy_without_crossover_or_mutation
     problem = zdt1(num_params=6)
     static, knobs, _ = resolve(Config(env="zdt1", variation="sbx", population_size=9), problem)
     pop = jax.random.uniform(jax.random.PRNGKey(0), (9, 6))
-    box = (knobs.clip_low, knobs.clip_high)
-    child = np.asarray(var.sbx_pm(jax.random.PRNGKey(1), pop, knobs, box))
+    box = (knobs.tables.clip_low, knobs.tables.clip_high)
+    child = np.asarray(var.sbx_pm(jax.random.PRNGKey(1), pop, knobs.params, box))
     assert child.shape == (9, 6) and child.min() >= 0.0 and child.max() <= 1.0
     assert not np.allclose(child, np.asarray(pop))
-    frozen = knobs.replace(sbx_prob=jnp.float32(0.0), pm_prob=jnp.float32(0.0))
+    frozen = knobs.params.replace(sbx_prob=jnp.float32(0.0), pm_prob=jnp.float32(0.0))
     copies = np.asarray(var.sbx_pm(jax.random.PRNGKey(1), pop, frozen, box))
     for row in copies:  # every offspring is one of its (tournament-picked) parents
         assert np.min(np.abs(np.asarray(pop) - row).max(1)) == 0.0
@@ -116,7 +116,7 @@ def test_variation_runs_deterministically_and_its_knobs_do_not_recompile(variati
     step = jax.jit(engine.step)
     state = jax.jit(engine.init)(jax.random.PRNGKey(0), knobs, eps)
     s1, _ = step(state, jax.random.PRNGKey(1), knobs)
-    step(s1, jax.random.PRNGKey(2), knobs.replace(sigma=jnp.float32(0.3), sbx_eta=jnp.float32(5.0)))
+    step(s1, jax.random.PRNGKey(2), knobs.replace(params=knobs.params.replace(sigma=jnp.float32(0.3), sbx_eta=jnp.float32(5.0))))
     assert step._cache_size() == 1
 
 

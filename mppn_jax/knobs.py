@@ -1,0 +1,192 @@
+"""Static structure and numeric knobs of a run, resolved from a ``Config`` and a problem.
+
+``resolve(config, problem)`` checks the config against the problem and splits it into
+*static structure* (``StaticConfig``: sizes, algorithm, partition — hashable, closed over by the
+jitted step) and *numeric knobs* (``Knobs``: pytree leaves passed as arguments, so sweeping a
+knob never recompiles). The knobs are two tables: the algorithm's parameters
+(``AlgorithmParams``: F, CR, the ε schedule, τ, metric weights) and the problem's tables
+(``ProblemTables``: normalisation range, thresholds, fixed references, parameter box).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mppn_jax.config import SBX_DEFAULT_BOX, Config, _fail
+
+
+@dataclasses.dataclass(frozen=True)
+class StaticConfig:
+    """Hashable structure the jitted generation step closes over."""
+
+    algorithm: str
+    population_size: int
+    num_params: int
+    num_objectives: int
+    partition: Tuple[Tuple[int, ...], ...]
+    archive_size: int
+    duplicate_tol: float
+    clip: bool
+    variation: str = "de"
+    obs_norm: bool = False
+    observation_size: int = 0
+
+
+@struct.dataclass
+class AlgorithmParams:
+    """The algorithm's numeric parameters (variation, negotiation, metric weights)."""
+
+    F: jax.Array
+    CR: jax.Array
+    sigma: jax.Array
+    sbx_eta: jax.Array
+    sbx_prob: jax.Array
+    pm_eta: jax.Array
+    pm_prob: jax.Array
+    delta_epsilon: jax.Array
+    epsilon_min: jax.Array  # (K,)
+    epsilon_max: jax.Array  # (K,)
+    tau: jax.Array
+    weights: jax.Array  # (K,) MPHV / MPSP weights
+    jain_alpha: jax.Array
+
+
+@struct.dataclass
+class ProblemTables:
+    """Per-objective and per-parameter tables of the problem, in the run's units."""
+
+    low: jax.Array  # (M,) normalisation range
+    high: jax.Array  # (M,)
+    thresholds: jax.Array  # (M,) normalised safety thresholds; -inf on efficiency objectives
+    ref_fixed: jax.Array  # (M,) bool: the party's reference is a fixed target
+    ref_values: jax.Array  # (M,) normalised fixed reference
+    clip_low: jax.Array  # (D,) or (1,) parameter box
+    clip_high: jax.Array
+
+
+@struct.dataclass
+class Knobs:
+    """Numeric knobs: pytree leaves, so changing them never recompiles."""
+
+    params: AlgorithmParams
+    tables: ProblemTables
+
+
+
+def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
+    """Check ``config`` against ``problem`` and split it into static structure and knobs.
+
+    Returns:
+        ``(static, knobs, epsilon_init (K,))``.
+
+    Raises:
+        ConfigError: a per-party field of the wrong length, a reference vector of the wrong
+            size, ε bounds out of order, or ``obs_norm`` on a problem without observations.
+    """
+    if not config.is_resolved:
+        config = config.with_defaults(problem.info.get("recommended"))
+    if config.obs_norm and problem.evaluate_normalised is None:
+        _fail("obs_norm", config.obs_norm, f"false for {problem.name!r}, which has no observations to normalise")
+    k = problem.num_parties
+    m = problem.num_objectives
+    eps_init = config.per_party("epsilon_init", k)
+    eps_min = config.per_party("epsilon_min", k)
+    eps_max = config.per_party("epsilon_max", k)
+    if np.any(eps_min > eps_init):
+        _fail("epsilon_min", config.epsilon_min, f"values <= epsilon_init {eps_init.tolist()}")
+    if np.any(eps_max < eps_init):
+        _fail("epsilon_max", config.epsilon_max, f"values >= epsilon_init {eps_init.tolist()}")
+    refs = config.reference if isinstance(config.reference, tuple) else ("ideal",) * k
+    if len(refs) == 1 and k > 1:
+        refs = refs * k
+    if len(refs) != k:
+        _fail("reference", config.reference, f"'ideal' or exactly {k} entries (one per party)")
+    low = np.asarray(problem.low, np.float32)
+    high = np.asarray(problem.high, np.float32)
+    fixed = np.zeros((m,), bool)
+    values = np.zeros((m,), np.float32)
+    for party, r in zip(problem.partition, refs):
+        if isinstance(r, str):
+            continue
+        if len(r) != len(party):
+            _fail("reference", config.reference, f"party with objectives {list(party)} needs {len(party)} values")
+        idx = list(party)
+        fixed[idx] = True
+        values[idx] = (np.asarray(r, np.float32) - low[idx]) / (high[idx] - low[idx])
+    weights = (
+        np.asarray(config.metric_weights, np.float32)
+        if config.metric_weights is not None
+        else (1.0 - eps_init).astype(np.float32)
+    )
+    safety = [i for party in problem.partition[1:] for i in party]
+    thresholds = np.full((m,), -np.inf, np.float32)
+    if config.constraint_thresholds is None:
+        thresholds[safety] = 0.5
+    else:
+        if len(config.constraint_thresholds) != len(safety):
+            _fail("constraint_thresholds", config.constraint_thresholds,
+                  f"None or exactly {len(safety)} numbers (objectives {safety})")
+        d = np.asarray(config.constraint_thresholds, np.float32)
+        thresholds[safety] = (d - low[safety]) / (high[safety] - low[safety])
+    if config.hard_constraints:
+        # Weights stay 1 − the configured ε_init (the evaluation does not change with the mode).
+        fixed[safety], values[safety] = True, thresholds[safety]
+        for p in range(1, k):
+            eps_init[p] = eps_min[p] = eps_max[p] = 0.0
+    if weights.shape != (k,):
+        _fail("metric_weights", config.metric_weights, f"None or exactly {k} numbers")
+    tau = config.population_size / 2 if config.tau is None else config.tau
+    if problem.bounds is not None:
+        clip, lo, hi = True, problem.bounds[0], problem.bounds[1]
+    elif config.param_clip is not None:
+        clip, lo, hi = True, np.array([-config.param_clip]), np.array([config.param_clip])
+    elif config.variation == "sbx":
+        clip, lo, hi = True, np.array([-SBX_DEFAULT_BOX]), np.array([SBX_DEFAULT_BOX])
+    else:
+        clip, lo, hi = False, np.zeros((1,)), np.zeros((1,))
+    static = StaticConfig(
+        algorithm=config.algorithm,
+        population_size=config.population_size,
+        num_params=problem.num_params,
+        num_objectives=m,
+        partition=problem.partition,
+        archive_size=config.archive_size,
+        duplicate_tol=float(config.duplicate_tol),
+        clip=clip,
+        variation=config.variation,
+        obs_norm=bool(config.obs_norm),
+        observation_size=int(problem.observation_size) if config.obs_norm else 0,
+    )
+    pm_prob = config.pm_prob if config.pm_prob is not None else min(0.5, 1.0 / problem.num_params)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    params = AlgorithmParams(
+        F=f32(config.F),
+        CR=f32(config.CR),
+        sigma=f32(config.sigma),
+        sbx_eta=f32(config.sbx_eta),
+        sbx_prob=f32(config.sbx_prob),
+        pm_eta=f32(config.pm_eta),
+        pm_prob=f32(pm_prob),
+        delta_epsilon=f32(config.delta_epsilon),
+        epsilon_min=f32(eps_min),
+        epsilon_max=f32(eps_max),
+        tau=f32(tau),
+        weights=f32(weights),
+        jain_alpha=f32(config.jain_alpha),
+    )
+    tables = ProblemTables(
+        low=f32(low),
+        high=f32(high),
+        thresholds=f32(thresholds),
+        ref_fixed=jnp.asarray(fixed),
+        ref_values=f32(values),
+        clip_low=f32(lo),
+        clip_high=f32(hi),
+    )
+    return static, Knobs(params, tables), eps_init
