@@ -193,7 +193,7 @@ def rescore(cell) -> None:
     not changed since the run, this reproduces the run's own numbers."""
     import jax.numpy as jnp
 
-    from mppn_jax import dominance, metrics
+    from mppn_jax import metrics, sorting
 
     low, high = current_table(cell["env"])
     cell["table_changed"] = not (np.allclose(low, cell.get("low", low)) and np.allclose(high, cell.get("high", high)))
@@ -205,12 +205,12 @@ def rescore(cell) -> None:
     fit = np.asarray(cell["fitness"], float)
     valid = np.asarray(cell["valid"], bool) & np.all(np.isfinite(fit), axis=1)
     g = jnp.asarray(np.where(valid[:, None], (fit - low) / (high - low), 0.0), jnp.float32)
-    nd = dominance.mp_nondominated(g, partition, jnp.asarray(valid))
-    front = nd & ~dominance.duplicates(g, nd, cell["config"]["duplicate_tol"])
-    m = metrics.party_front_metrics(g, front, partition, weights)
+    nd = sorting.mp_nondominated(g, partition, jnp.asarray(valid))
+    front = nd & ~sorting.duplicates(g, nd, cell["config"]["duplicate_tol"])
+    m = metrics.front_metrics(g, front, partition, weights)
     front_obj = np.asarray(cell["front_objectives"], float).reshape(-1, fit.shape[1])
     cg = jnp.asarray((front_obj[cell.get("consensus_indices", [])] - low) / (high - low), jnp.float32).reshape(-1, fit.shape[1])
-    cm = metrics.party_front_metrics(cg, None, partition, weights)
+    cm = metrics.front_metrics(cg, None, partition, weights)
     cell.update(mphv=float(m["mphv"]), mpsp=float(m["mpsp"]), hv=np.asarray(m["hv"]).tolist(),
                 jain=float(metrics.adjusted_jain(m["hv"], cell["config"]["jain_alpha"])),
                 front_size=int(jnp.sum(front)), consensus_mphv=float(cm["mphv"]) if len(cg) else 0.0)
@@ -410,14 +410,14 @@ def cmd_report(args) -> None:
 
 
 def main(argv=None):
-    from mppn_jax.selection import RANKINGS
+    from mppn_jax import algorithms
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run (or resume) the grid")
     run.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
     run.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS))
-    run.add_argument("--algorithms", nargs="+", choices=sorted(RANKINGS), default=sorted(RANKINGS))
+    run.add_argument("--algorithms", nargs="+", choices=algorithms.names(), default=list(algorithms.names()))
     run.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     run.add_argument("--backend", choices=("mjx", "mujoco"), default="mujoco", help="MP-MuJoCo physics")
     run.add_argument("--epsilon-init", type=float, nargs="+", help="initial negotiation vector, one per party")

@@ -1,6 +1,6 @@
 """MP-FTN benchmark: ``mppn`` vs ``mpnds`` on depths 5, 6, 7 over several seeds.
 
-Reports, per run, the MPHV of ``front`` (the population's MP-non-dominated set, SPEC §6 rev. 2),
+Reports, per run, the MPHV of ``front`` (the population's MP-non-dominated set, docs/method.md §6 rev. 2),
 of the consensus and of the archive as fractions of the true-front MPHV (raw units, weights
 1 − ε_init, the convention of the paper's Table 2), MPSP, the final ε, compile and run seconds;
 then mean ± std per (algorithm, depth). Prints JSON. (The paper-budget grid of

@@ -1,6 +1,6 @@
 """Measure the MP-MuJoCo normalisation tables (``low`` / ``high`` per objective). Prints JSON.
 
-The procedure (issue 13, SPEC §1), the same for every env:
+The procedure (issue 13, docs/method.md §1), the same for every env:
 
 - ``low``: the worst value of each objective over the zero-action policy and 64 random
   policies of each policy class (the 2×64 MLP and the linear policy, the initialiser's draws,

@@ -2,10 +2,10 @@
 
 An env is a pure-JAX object: ``reset(key) -> State`` and ``step(state, action) -> State``.
 ``State.reward`` is the per-step objective vector ``(num_objectives,)`` already converted to
-"reward to maximise" (SPEC §1: costs enter as negatives, once, here at the env boundary);
+"reward to maximise" (docs/method.md §1: costs enter as negatives, once, here at the env boundary);
 ``State.metrics`` holds the same per-objective terms by name. How per-step rewards become an
 episode objective is declared by ``Env.aggregation`` (``"mean"``: episode mean over the steps
-before ``done``, SPEC §9; ``"sum"``: episode sum, used by MP-FTN whose reward is already the
+before ``done``, docs/method.md §9; ``"sum"``: episode sum, used by MP-FTN whose reward is already the
 discounted leaf value).
 """
 
@@ -17,7 +17,6 @@ import functools
 from typing import Any, Dict, Optional, Tuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
@@ -67,7 +66,7 @@ class State:
 
 @dataclasses.dataclass(frozen=True)
 class ObjectiveSpec:
-    """Per-objective metadata (SPEC §1).
+    """Per-objective metadata (docs/method.md §1).
 
     Attributes:
         name: objective name, also the key of its term in ``State.metrics``.

@@ -1,4 +1,4 @@
-"""MP-CargoRobot: a pure-JAX toy of the paper's motivating example (§1, Fig. 1, Table 3; SPEC §9).
+"""MP-CargoRobot: a pure-JAX toy of the paper's motivating example (§1, Fig. 1, Table 3; docs/method.md §9).
 
 A robot drives along a 1-D bumpy track carrying a payload it chooses. The efficiency party
 wants it fast and loaded; the safety party wants it frugal and the payload steady.

@@ -1,4 +1,4 @@
-"""MP-FTN: Fruit Tree Navigation (Yang et al. 2019) as a pure-JAX multi-party env (SPEC §9).
+"""MP-FTN: Fruit Tree Navigation (Yang et al. 2019) as a pure-JAX multi-party env (docs/method.md §9).
 
 A full binary tree of depth ``d`` (5, 6 or 7). The agent starts at the root (row 0, col 0);
 action 0 goes left (``col -> 2*col``), action 1 goes right (``col -> 2*col + 1``), and after
@@ -15,7 +15,7 @@ The fruit tables are data (``envs/data/fruit_tree.json``), copied verbatim from 
 MO-Gymnasium is only used by the tests as an independent oracle, never at runtime.
 
 Parties: objectives 0-2 (protein, carbs, fats) are party 0 ``"macronutrients"``, objectives 3-5
-(vitamins, minerals, water) party 1 ``"micronutrients"`` (SPEC §1: 3 + 3 on Fruit Tree; the
+(vitamins, minerals, water) party 1 ``"micronutrients"`` (docs/method.md §1: 3 + 3 on Fruit Tree; the
 names are descriptive only, the partition is what matters). ``low = 0`` and ``high`` = the
 largest discounted value of that objective over the leaves; ``report_raw_units = True``.
 Every leaf is Pareto-optimal, so ``pareto_front()`` is the full ``(2**d, 6)`` leaf table.

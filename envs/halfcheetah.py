@@ -1,4 +1,4 @@
-"""MP-HalfCheetah on MJX (SPEC §9; paper App. C eq. 14–17).
+"""MP-HalfCheetah on MJX (docs/method.md §9; paper App. C eq. 14–17).
 
 Model: brax's ``half_cheetah.xml`` (Gym v4 model: timestep 0.01, ``frame_skip = 5``, so
 ``dt = 0.05`` s per control step), observation ``concat(qpos[1:], qvel)`` (17), v4 reset noise
@@ -10,7 +10,7 @@ Objectives (per-step, episode mean over the horizon; all maximised):
 party    name                  per-step term
 =======  ====================  ===========================================================
 eff      ``forward_speed``     ``|v_x|`` of the torso: ``|x_after − x_before| / dt`` (root slide joint ``qpos[0]``) (eq. 16;
-                               the paper's absolute value is kept literally, SPEC §9)
+                               the paper's absolute value is kept literally, docs/method.md §9)
 eff      ``vertical_speed``    ``−|v_z|`` of the torso, ``|z_after − z_before| / dt`` (eq. 17)
 safety   ``energy``            ``−α ‖a‖²`` with ``α = 0.1`` (v4's ``ctrl_cost_weight``) (eq. 14)
 safety   ``height_deviation``  ``−|z_torso − z_torso,init|``, the initial height of the episode
@@ -35,7 +35,7 @@ gave the XML defaults' results on the 5 MJX-vs-C episodes above. MJX with the tu
 tracks MuJoCo C with the same settings over 20 steps (``tests/test_mujoco_envs.py``).
 
 Normalisation (episode means, T = 1000): see ``NORMALISATION`` in ``envs/mujoco_base.py`` for
-the procedure (``benchmarks/normalisation.py``) and README / docs/envs.md for the measured
+the procedure (``benchmarks/normalisation.py``) and docs/envs.md for the measured
 values behind each entry.
 """
 
@@ -53,7 +53,7 @@ class HalfCheetah(MujocoEnv):
     name = "mp_halfcheetah"
     xml = "half_cheetah.xml"
     frame_skip = 5
-    # Throughput settings (CPU): see README "MP-MuJoCo solver settings" and the fidelity test.
+    # Throughput settings (CPU): see docs/envs.md (solver table), docs/fidelity.md §3 and the fidelity test.
     default_solver_options = {"iterations": 3, "ls_iterations": 4}
     alpha = 0.1
     party_names = ("efficiency", "safety")

@@ -1,11 +1,11 @@
-"""MP-Hopper on MJX (SPEC §9; paper App. C eq. 18–21).
+"""MP-Hopper on MJX (docs/method.md §9; paper App. C eq. 18–21).
 
 Model: brax's ``hopper.xml`` (Gym v4 model: timestep 0.002, ``frame_skip = 4``, so
 ``dt = 0.008`` s per control step; brax moved ``rootx``/``rootz`` to the torso origin, so
 ``qpos[1]`` is the torso height *offset* from 1.25 m, not Gym's absolute height), observation
 ``concat(qpos[1:], clip(qvel, -10, 10))`` (11), v4 reset noise ``qpos0 + U(±5e-3)``,
 ``qvel = U(±5e-3)``, actions in ``[-1, 1]`` (the ctrl range, gear 200). No early termination
-(SPEC §9): a policy that falls stays down until the horizon (see Collisions below).
+(docs/method.md §9): a policy that falls stays down until the horizon (see Collisions below).
 
 Objectives (per-step, episode mean over the horizon; all maximised). The torso's ``x`` and
 ``z`` are read from the root slides ``qpos[0]``, ``qpos[1]`` (they sit at the torso origin, so
@@ -18,11 +18,11 @@ substeps on the first step after a reset and lag by one substep afterwards.
 party    name                per-step term
 =======  ==================  =============================================================
 eff      ``forward_speed``   ``|v_x|`` of the torso: ``|x_after − x_before| / dt`` (eq. 20;
-                             the paper's absolute value is kept literally, SPEC §9)
+                             the paper's absolute value is kept literally, docs/method.md §9)
 eff      ``vertical_speed``  ``−|v_z|`` of the torso, ``|z_after − z_before| / dt`` (eq. 21;
                              the paper's "y" is the vertical axis of the planar task)
 safety   ``pitch``           ``−|θ|`` with ``θ = qpos[2]`` (the ``rooty`` hinge: torso pitch,
-                             SPEC's reading of the paper's "z-axis angle", eq. 18), wrapped to
+                             the project's reading (docs/method.md §9) of the paper's "z-axis angle", eq. 18), wrapped to
                              ``(−π, π]`` so it is the torso's orientation, not a winding count
 safety   ``energy``          ``−α ‖a‖²`` in actuator units with ``α = 1e-3`` (v4's
                              ``ctrl_cost_weight``; ctrl range ±1, so ``−3e-3 ≤ term ≤ 0``;

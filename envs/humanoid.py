@@ -1,4 +1,4 @@
-"""MP-Humanoid on MJX (SPEC §9; paper App. C eq. 34–37).
+"""MP-Humanoid on MJX (docs/method.md §9; paper App. C eq. 34–37).
 
 Model: brax's ``humanoid.xml`` (the Gym v4 model without RK4: Euler, timestep 0.003,
 ``frame_skip = 5``, so ``dt = 0.015`` s per control step; 17 motors, ctrl range ±0.4, gears
@@ -10,7 +10,7 @@ does not fill ``cfrc_ext`` (MuJoCo C neither: v4 calls ``mj_rnePostConstraint`` 
 the reset's ``forward``); it also fills ``cacc`` / ``cfrc_int``, unused.
 v4 reset noise: ``qpos0 + U(±1e-2)`` on all of ``qpos`` (the quaternion too; MuJoCo normalises
 it), ``qvel = U(±1e-2)``. Actions in ``[-1, 1]``, mapped linearly onto the ctrl range ±0.4.
-No early termination (SPEC §9): a fallen humanoid stays down until the horizon.
+No early termination (docs/method.md §9): a fallen humanoid stays down until the horizon.
 
 Objectives (per-step, episode mean over the horizon; all maximised):
 
@@ -20,7 +20,7 @@ party    name                per-step term
 eff      ``forward_speed``   ``|v_x|`` of the centre of mass: ``|Δ subtree_com[torso]_x| / dt``
                              (the CoM of every body but the world = v4's mass-weighted
                              ``xipos``; v4's forward velocity, with the paper's absolute
-                             value, SPEC §9) (eq. 36)
+                             value, docs/method.md §9) (eq. 36)
 eff      ``healthy``         v4's healthy reward: ``5.0`` if ``1.0 < z_torso < 2.0`` else ``0``,
                              ``z_torso = qpos[2]`` after the step (v4's ``healthy_reward`` and
                              ``healthy_z_range``; the paper's "environment-defined health

@@ -4,7 +4,7 @@ Under ``vmap`` over a population, XLA:CPU runs MJX's per-member ``cholesky`` and
 ``triangular_solve`` (the Newton solver's Hessian, the mass matrix) as jaxlib's batched LAPACK
 kernels: one LAPACK call per member, each wrapped in layout transposes. For the small, static
 sizes of the MP-MuJoCo models the same arithmetic written as element-wise operations over the
-batch is much cheaper (README, "Throughput": 1.23x on the whole MP-HalfCheetah rollout at
+batch is much cheaper (docs/performance.md: 1.23x on the whole MP-HalfCheetah rollout at
 N = 256). The LAPACK kernels also split the batch over XLA's intra-op thread pool and wait for
 it from inside a pool thread: with one device per core that deadlocked the MP-Humanoid
 rollout at N = 256 (on 1 device too), so no LAPACK call is left at any size.

@@ -1,4 +1,4 @@
-"""Base of the MP-MuJoCo envs on MJX (SPEC §9; paper §5.2, App. C).
+"""Base of the MP-MuJoCo envs on MJX (docs/method.md §9; paper §5.2, App. C).
 
 One definition per task: the Gym-style XML model that ships with brax (read from the installed
 package, not copied), the MuJoCo v4 observation, the v4 reset noise, and the per-objective terms.

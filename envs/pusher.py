@@ -1,4 +1,4 @@
-"""MP-Pusher on MJX (SPEC §9; paper App. C eq. 30–33).
+"""MP-Pusher on MJX (docs/method.md §9; paper App. C eq. 30–33).
 
 Model: brax's ``pusher.xml`` (Gym v4 model with the object's cylinder replaced by a capsule for
 brax; no gravity, Euler, timestep 0.01, ``frame_skip = 5``, so ``dt = 0.05`` s per control
@@ -11,7 +11,7 @@ xpos[object], xpos[goal])`` (23; world positions of the body frames, as v4's
 v4 reset: ``qpos = qpos0`` on the arm (no noise), goal slides at ``(0, 0)``, object slides
 ``(U(−0.3, 0), U(−0.2, 0.2))`` (in v4's order ``qpos[-4:-2]``) redrawn until its norm is
 ``> 0.17`` (a ``lax.while_loop``: v4's rejection sampling exactly); ``qvel = U(±0.005)`` on the
-arm and 0 on the object and goal dofs. No early termination (SPEC §9).
+arm and 0 on the object and goal dofs. No early termination (docs/method.md §9).
 
 Objectives (per-step, episode mean over the horizon; all maximised):
 

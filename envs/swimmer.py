@@ -1,4 +1,4 @@
-"""MP-Swimmer on MJX (SPEC §9; paper App. C eq. 26–29).
+"""MP-Swimmer on MJX (docs/method.md §9; paper App. C eq. 26–29).
 
 Model: brax's ``swimmer.xml`` (Gym v4 model: timestep 0.01, viscosity 0.1, density 4000,
 ``frame_skip = 4``, so ``dt = 0.04`` s per control step), observation
@@ -14,7 +14,7 @@ finite difference of ``qpos[0:2]`` over the control step (not of ``xpos``, which
 party    name                per-step term
 =======  ==================  =============================================================
 eff      ``forward_speed``   ``|v_x|``: ``|x_after − x_before| / dt`` (eq. 28, absolute value
-                             kept literally, SPEC §9)
+                             kept literally, docs/method.md §9)
 eff      ``lateral_speed``   ``−|v_y|``: ``|y_after − y_before| / dt`` (eq. 29; the paper's
                              "vertical y" is the in-plane lateral axis of the swimmer)
 safety   ``energy``          ``−α ‖a‖²`` in actuator units with ``α = 1e-4`` (v4's

@@ -1,4 +1,4 @@
-"""MP-Walker on MJX (SPEC §9; paper App. C eq. 22–25).
+"""MP-Walker on MJX (docs/method.md §9; paper App. C eq. 22–25).
 
 Model: brax's ``walker2d.xml`` (Gym v4 model: timestep 0.002, ``frame_skip = 4``, so
 ``dt = 0.008`` s per control step; brax moved ``rootx``/``rootz`` to the torso origin, so
@@ -14,12 +14,12 @@ does, not from ``xpos``, which after ``mj_step`` lags one substep (see MP-Hopper
 party    name                       per-step term
 =======  =========================  ======================================================
 eff      ``forward_speed``          ``|v_x|`` of the torso: ``|x_after − x_before| / dt``
-                                    (eq. 24, absolute value kept literally, SPEC §9)
+                                    (eq. 24, absolute value kept literally, docs/method.md §9)
 eff      ``energy``                 ``−α ‖a‖²`` in actuator units with ``α = 1e-3`` (v4's
                                     ``ctrl_cost_weight``; 6 actuators with range ±1, so
                                     ``−6e-3 ≤ term ≤ 0``) (eq. 25)
 safety   ``head_height_deviation``  ``−|z_head − z_head,init|`` (eq. 22 read as a deviation
-                                    from the episode's initial head height, SPEC §9).
+                                    from the episode's initial head height, docs/method.md §9).
                                     The model has no head site; the "head" is the top of
                                     the torso capsule, ``h = 0.25`` m (half-length 0.2 +
                                     radius 0.05, read from ``torso_geom``) above the torso

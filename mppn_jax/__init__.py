@@ -1,7 +1,8 @@
 """mppn-jax: safe multi-objective RL as multi-party Pareto negotiation (MPPN-MORL), in JAX.
 
-Paper: "MPPN-MORL: multi-party Pareto negotiation for safe multi-objective RL" (the project's
-reading of it is ``SPEC.md``). Entry point: ``evolve(Config(...))``.
+Paper: "MPPN-MORL: multi-party Pareto negotiation for safe multi-objective RL"; the method as
+this project implements it, with every decision the paper leaves open, is docs/method.md.
+Entry point: ``evolve(Config(...))``.
 """
 
 from mppn_jax.config import Config, ConfigError

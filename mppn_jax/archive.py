@@ -1,4 +1,4 @@
-"""Bounded archive of every MP-non-dominated solution evaluated so far (SPEC §6).
+"""Bounded archive of every MP-non-dominated solution evaluated so far (docs/method.md §6).
 
 Fixed shape ``(A, D)`` parameters and ``(A, M)`` raw objectives with a ``valid`` mask. Each
 generation the archive is merged with the candidate set; rows that are MP-non-dominated in the
@@ -14,10 +14,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mppn_jax import dominance
+from mppn_jax import sorting
 from mppn_jax.numerics import divide
 from mppn_jax.obs_norm import Normaliser
-from mppn_jax.selection import crowding_distance
+from mppn_jax.sorting import crowding_distance
 
 
 @struct.dataclass
@@ -28,7 +28,7 @@ class Archive:
         params: ``(A, D)``.
         fitness: ``(A, M)`` raw objectives.
         valid: ``(A,)`` bool, which rows hold an archived solution.
-        norm: each row's observation normaliser ``(A, obs_size)`` (SPEC §5), or ``None``.
+        norm: each row's observation normaliser ``(A, obs_size)`` (docs/method.md §5), or ``None``.
     """
 
     params: jax.Array
@@ -81,8 +81,8 @@ def update(
     f = jnp.concatenate([archive.fitness, fitness])
     ok = jnp.concatenate([archive.valid, valid])
     g = jnp.where(ok[:, None], divide(f - low, high - low), 0.0)
-    keep = dominance.mp_nondominated(g, partition, ok)
-    keep = keep & ~dominance.duplicates(g, keep, duplicate_tol)
+    keep = sorting.mp_nondominated(g, partition, ok)
+    keep = keep & ~sorting.duplicates(g, keep, duplicate_tol)
     crowd = crowding_distance(g, jnp.zeros(keep.shape, jnp.int32), keep)
     idx = jnp.arange(keep.shape[0])
     order = jnp.lexsort((idx, -crowd, (~keep).astype(jnp.int32)))[:size]

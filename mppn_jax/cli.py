@@ -34,7 +34,7 @@ def _parse_option(text: str):
 def build_parser() -> argparse.ArgumentParser:
     import envs
     from mppn_jax.problems import TEST_PROBLEMS
-    from mppn_jax.selection import RANKINGS
+    from mppn_jax import algorithms
 
     names = sorted(envs.registered_names()) + sorted(TEST_PROBLEMS)
     parser = argparse.ArgumentParser(prog="python -m mppn_jax", description="MPPN-MORL in JAX.")
@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend", choices=("mjx", "mujoco"),
         help="physics of the MP-MuJoCo envs: mjx (XLA; GPU/TPU) or mujoco (MuJoCo C threads; CPU)",
     )
-    run.add_argument("--algorithm", choices=sorted(RANKINGS), help="ranking: mppn (paper), mpnds (ablation) or a baseline (SPEC §8)")
+    run.add_argument("--algorithm", choices=algorithms.names(), help="ranking: mppn (paper), mpnds (ablation) or a baseline (SPEC §8)")
     run.add_argument(
         "--epsilon-init", type=float, nargs="+", metavar="EPS",
         help="initial negotiation vector, one value or one per party (e.g. 0.8 0.2; App. D.2)",

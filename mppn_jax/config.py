@@ -13,17 +13,15 @@ from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
 
-from mppn_jax.dominance import DUPLICATE_TOL
+from mppn_jax import algorithms
+from mppn_jax.algorithms import Algorithm
+from mppn_jax.errors import ConfigError
+from mppn_jax.sorting import DUPLICATE_TOL
 from mppn_jax.policy import ACTIVATIONS, POLICIES
-from mppn_jax.selection import RANKINGS
 from mppn_jax.variation import VARIATIONS
 
 Reference = Union[str, Tuple[float, ...]]
 PerParty = Union[float, Tuple[float, ...]]
-
-
-class ConfigError(ValueError):
-    """A config field has a value outside its allowed range."""
 
 
 # Fields whose default depends on the env family (``None`` in ``Config``): an env's
@@ -42,12 +40,14 @@ def _fail(field: str, value: Any, allowed: str) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """Everything that defines an MPPN-MORL run. Defaults follow SPEC §3 and §5.
+    """Everything that defines an MPPN-MORL run. Defaults follow docs/method.md §3 and §5.
 
     Attributes:
         env: env name (``envs.registered_names()``) or a test problem (``zdt1``, ``dtlz2``).
         env_options: options passed to ``envs.make`` (e.g. ``{"depth": 5}``).
-        algorithm: ranking, one of ``selection.RANKINGS`` (``mppn``, ``mpnds``).
+        algorithm: a registered name (``algorithms.names()``: ``mppn``, the paper's; ``mpnds``,
+            its ablation; the baselines of docs/method.md §8) or an ``algorithms.Algorithm``
+            value of the user's own (results and checkpoints record its name).
         population_size: N (>= 4: DE/rand/1 needs three donors besides the target).
         generations: number of generations G (>= 1).
         horizon: control steps T per episode; ``None`` = the env's default.
@@ -58,7 +58,7 @@ class Config:
         init_scale: multiplier on the policy initialiser's draws.
         policy: ``"mlp"`` (``hidden_sizes``, ``activation``) or ``"linear"``; ``None`` = the env
             family's recommendation (README, "Defaults per env family").
-        obs_norm: observation normalisation (SPEC §5): running mean and variance of the policies'
+        obs_norm: observation normalisation (docs/method.md §5): running mean and variance of the policies'
             inputs, merged once per generation; ``None`` = the env family's recommendation.
         variation: ``"de"`` (DE/rand/1/bin, the paper's), ``"sbx"`` (SBX + polynomial
             mutation, pymoo's NSGA-II operators) or ``"gaussian"`` (θ + σ·N(0, I));
@@ -83,12 +83,12 @@ class Config:
             parties 2..K, in objective order), used by ``cnsga2`` (``f_i ≥ d_i``) and by
             ``hard_constraints``; ``None`` = the midpoint ``(low + high) / 2`` of each one's
             normalisation range (the per-env tables in ``envs/``).
-        hard_constraints: ``mppn`` only: the safety parties are hard constraints (SPEC §3,
+        hard_constraints: ``mppn`` only: the safety parties are hard constraints (docs/method.md §3,
             App. E.2): their reference is fixed at the thresholds and their ε is 0.
         jain_alpha: α of the adjusted Jain index (App. D.4).
         duplicate_tol: two objective vectors within this of each other (normalised, per
-            objective) are duplicates (SPEC §4), for selection, the front, the archive and the
-            front's metrics alike; default ``dominance.DUPLICATE_TOL``.
+            objective) are duplicates (docs/method.md §4), for selection, the front, the archive and the
+            front's metrics alike; default ``sorting.DUPLICATE_TOL``.
         archive_size: capacity of the MP-non-dominated archive.
         checkpoint_every: write a checkpoint every k generations (0 = only at the end).
         progress: show a progress bar.
@@ -99,7 +99,7 @@ class Config:
 
     env: str = "mp_cargorobot"
     env_options: Dict[str, Any] = dataclasses.field(default_factory=dict)
-    algorithm: str = "mppn"
+    algorithm: Union[str, Algorithm] = "mppn"
     population_size: int = 32
     generations: int = 50
     horizon: Optional[int] = None
@@ -167,8 +167,7 @@ class Config:
 
         if not isinstance(self.env, str) or not self.env:
             _fail("env", self.env, "a registered env or test-problem name")
-        if self.algorithm not in RANKINGS:
-            _fail("algorithm", self.algorithm, " | ".join(sorted(RANKINGS)))
+        algorithm = algorithms.get(self.algorithm)  # ConfigError naming the registered ones
         if not is_int(self.population_size) or self.population_size < 4:
             _fail("population_size", self.population_size, "an integer >= 4")
         if not is_int(self.generations) or self.generations < 1:
@@ -236,8 +235,9 @@ class Config:
             _fail("constraint_thresholds", self.constraint_thresholds, "None or one finite number per safety objective")
         if not isinstance(self.hard_constraints, bool):
             _fail("hard_constraints", self.hard_constraints, "true | false")
-        if self.hard_constraints and self.algorithm != "mppn":
-            _fail("hard_constraints", self.hard_constraints, f"false with algorithm {self.algorithm!r} (true needs 'mppn')")
+        if self.hard_constraints and algorithm.negotiate is not algorithms.negotiate_epsilon:
+            _fail("hard_constraints", self.hard_constraints,
+                  f"false with algorithm {algorithm.name!r} (true needs one that negotiates ε, e.g. 'mppn')")
         if not is_num(self.jain_alpha) or self.jain_alpha <= 0:
             _fail("jain_alpha", self.jain_alpha, "a number > 0")
         if not is_num(self.duplicate_tol) or self.duplicate_tol < 0:
@@ -264,7 +264,9 @@ class Config:
 
     def to_dict(self) -> Dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["algorithm"] = algorithms.name_of(self.algorithm)
+        return json.loads(json.dumps(d))
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "Config":

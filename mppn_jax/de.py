@@ -1,4 +1,4 @@
-"""Differential evolution variation: DE/rand/1/bin (SPEC §5; paper Alg. 2 line 12).
+"""Differential evolution variation: DE/rand/1/bin (docs/method.md §5; paper Alg. 2 line 12).
 
 For every target ``i`` three distinct parents ``r1, r2, r3 != i`` are drawn uniformly, the
 mutant is ``v = x_r1 + F (x_r2 - x_r3)`` and binomial crossover takes each gene from ``v`` with

@@ -1,4 +1,4 @@
-"""One MPPN-MORL generation as one pure, jit-once function (paper Alg. 2; SPEC §2–§7).
+"""One MPPN-MORL generation as one pure, jit-once function (paper Alg. 2; docs/method.md §2–§7).
 
 ``make_engine(static, problem)`` returns pure functions over an immutable ``EvolutionState``:
 
@@ -8,7 +8,7 @@
   then merged with the new observations) → C = P ∪ Q → normalisation → ε-acceptance against
   the reference → per-party fronts → ranking → environmental selection → negotiation update →
   archive → in-loop metrics of the scored front and of the consensus.
-- ``front(state, knobs) -> (front, consensus, metrics)``: SPEC §6's two sets of the population.
+- ``front(state, knobs) -> (front, consensus, metrics)``: docs/method.md §6's two sets of the population.
 
 Nothing here talks to the host; the caller jits these once (``evolve`` does).
 """
@@ -23,12 +23,13 @@ import numpy as np
 from flax import struct
 
 from mppn_jax import archive as archive_lib
-from mppn_jax import dominance, metrics, negotiation, obs_norm, variation
+from mppn_jax import metrics, negotiation, obs_norm, sorting, variation
 from mppn_jax.knobs import Knobs, StaticConfig
 from mppn_jax.negotiation import NegotiationState
 from mppn_jax.numerics import normalise, ordered_sum  # noqa: F401  (normalise: engine.normalise)
 from mppn_jax.problems import Problem
-from mppn_jax.selection import RANKINGS, USES_EPSILON, RankInputs, environmental_selection
+from mppn_jax.algorithms import RankInputs
+from mppn_jax.selection import environmental_selection
 
 
 @struct.dataclass
@@ -42,7 +43,7 @@ class EvolutionState:
         valid: ``(N,)`` bool, finite objectives.
         negotiation: ε and previous party HVs.
         archive: bounded MP-non-dominated archive.
-        obs_stats: running observation statistics (SPEC §5), or ``None`` without ``obs_norm``.
+        obs_stats: running observation statistics (docs/method.md §5), or ``None`` without ``obs_norm``.
         norm: each member's normaliser ``(N, obs_size)`` (the one it was evaluated with), or
             ``None``.
     """
@@ -73,8 +74,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     n = static.population_size
     partition = static.partition
     member = negotiation.membership(partition, static.num_objectives)
-    rank_fn = RANKINGS[static.algorithm]
-    uses_eps = static.algorithm in USES_EPSILON
+    algorithm = static.algorithm
     vary = variation.make_variation(static.variation)
     raw_scale = (
         metrics.raw_hv_scale(problem.low, problem.high, partition)
@@ -83,24 +83,22 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     ).astype(np.float32)
 
     def party_hv(g, valid):
-        return jnp.stack([metrics.hypervolume(dominance.party_columns(g, p), valid) for p in partition])
+        return jnp.stack([metrics.hypervolume(sorting.party_columns(g, p), valid) for p in partition])
 
     def acceptance(g, valid, epsilon, knobs):
         ref = negotiation.reference_point(g, valid, knobs.tables.ref_fixed, knobs.tables.ref_values)
         return negotiation.acceptance(g, valid, ref, epsilon, member)  # (n, K)
 
     def scored_sets(g, valid, epsilon, knobs):
-        """SPEC §6: ``front`` = unique valid MP-non-dominated members; ``consensus`` = the
-        members of ``front`` every party accepts at ``epsilon`` (reference over these rows)."""
+        """The algorithm's ``(front, consensus)`` of ``g`` at ``epsilon`` (docs/method.md §6),
+        among the members no hard-constraint party rejects."""
         accept = acceptance(g, valid, epsilon, knobs)
-        # A party with a fixed reference and ε_max = 0 is a hard constraint (SPEC §3, App. E.2):
+        # A party with a fixed reference and ε_max = 0 is a hard constraint (docs/method.md §3, App. E.2):
         # a member it rejects is not a solution, so it is left out of the front as well.
         fixed_party = jnp.all(jnp.where(jnp.asarray(member), knobs.tables.ref_fixed[None, :], True), axis=1)  # (K,)
         hard = fixed_party & (knobs.params.epsilon_max <= 0)
         feasible = valid & jnp.all(accept | ~hard[None, :], axis=1)
-        nd = dominance.mp_nondominated(g, partition, feasible)
-        front = nd & ~dominance.duplicates(g, nd, static.duplicate_tol)
-        return front, front & jnp.all(accept, axis=1)
+        return algorithm.scored_front(g, feasible, accept, partition, static.duplicate_tol)
 
     def in_loop_metrics(g, valid, epsilon, knobs):
         front, consensus = scored_sets(g, valid, epsilon, knobs)
@@ -108,8 +106,8 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         # The run's tolerance, not the metrics' default: what the front counts as one solution,
         # each party's L_k counts as one too (and nothing else).
         tol = static.duplicate_tol
-        pm = metrics.party_front_metrics(g, front, partition, knobs.params.weights, raw_scale=scale, duplicate_tol=tol)
-        cm = metrics.party_front_metrics(g, consensus, partition, knobs.params.weights, raw_scale=scale, duplicate_tol=tol)
+        pm = metrics.front_metrics(g, front, partition, knobs.params.weights, raw_scale=scale, duplicate_tol=tol)
+        cm = metrics.front_metrics(g, consensus, partition, knobs.params.weights, raw_scale=scale, duplicate_tol=tol)
         hv_norm = pm["hv"] / raw_scale
         return {
             "mphv": pm["mphv"],
@@ -172,33 +170,25 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         g_c, valid_c = normalise(f_c, knobs.tables.low, knobs.tables.high)
 
         eps = state.negotiation.epsilon
-        accept = acceptance(g_c, valid_c, eps, knobs)  # (2N, K)
-        if not uses_eps:
-            accept = jnp.ones_like(accept) & valid_c[:, None]
-        party_front = jnp.stack(
-            [dominance.front_indices(dominance.party_columns(g_c, p), valid_c) for p in partition], axis=1
+        accept = algorithm.accepts(acceptance(g_c, valid_c, eps, knobs), valid_c)  # (2N, K)
+        party_ranks = jnp.stack(
+            [sorting.pareto_ranks(sorting.party_columns(g_c, p), valid_c) for p in partition], axis=1
         )  # (2N, K)
         violation = ordered_sum(jnp.where(valid_c[:, None], jnp.maximum(knobs.tables.thresholds - g_c, 0.0), 0.0), axis=1)
-        inputs = RankInputs(g=g_c, valid=valid_c, party_front=party_front, accept=accept,
+        inputs = RankInputs(g=g_c, valid=valid_c, party_ranks=party_ranks, accept=accept,
                             violation=violation, partition=partition)
-        dup = dominance.duplicates(g_c, valid_c, static.duplicate_tol)
-        sel = environmental_selection(inputs, rank_fn(inputs), dup)
+        dup = sorting.duplicates(g_c, valid_c, static.duplicate_tol)
+        sel = environmental_selection(g_c, valid_c, algorithm.rank(inputs), dup)
         survivors = sel.order[:n]
 
         pop, fit, valid = params_c[survivors], f_c[survivors], valid_c[survivors]
         take = lambda a, b: jnp.concatenate([a, b])[survivors]  # noqa: E731
         norm = None if norm_off is None else jax.tree_util.tree_map(take, state.norm, norm_off)
         g = g_c[survivors]
-        # |F_joint| counts unique members (SPEC §2): copies of one policy are one solution.
+        # |F_joint| counts unique members (docs/method.md §2): copies of one policy are one solution.
         joint_size = jnp.sum(jnp.all(accept, axis=1) & ~dup)
         hv_pop = party_hv(g, valid)
-        if uses_eps:
-            neg = negotiation.update(
-                state.negotiation, joint_size, hv_pop, knobs.params.tau, knobs.params.delta_epsilon,
-                knobs.params.epsilon_min, knobs.params.epsilon_max,
-            )
-        else:
-            neg = NegotiationState(epsilon=eps, prev_hv=hv_pop)
+        neg = algorithm.negotiate(state.negotiation, joint_size, hv_pop, knobs.params)
         arch = archive_lib.update(
             state.archive, offspring, f_off, valid_c[n:], knobs.tables.low, knobs.tables.high, partition, static.duplicate_tol,
             norm_off,
@@ -216,7 +206,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         return new_state, m
 
     def front(state: EvolutionState, knobs: Knobs):
-        """``(front mask (N,), consensus mask (N,), metrics)`` of the population (SPEC §6)."""
+        """``(front mask (N,), consensus mask (N,), metrics)`` of the population (docs/method.md §6)."""
         g, valid = normalise(state.fitness, knobs.tables.low, knobs.tables.high)
         m, front_mask, consensus = in_loop_metrics(g, valid & state.valid, state.negotiation.epsilon, knobs)
         return front_mask, consensus, m

@@ -358,7 +358,7 @@ def true_front_metrics(problem: Problem, weights: np.ndarray) -> Optional[Dict[s
         if problem.report_raw_units
         else np.ones((problem.num_parties,))
     )
-    pm = metrics.party_front_metrics(
+    pm = metrics.front_metrics(
         g, jnp.ones((g.shape[0],), bool), problem.partition, jnp.asarray(weights, jnp.float32),
         raw_scale=jnp.asarray(scale, jnp.float32),
     )
@@ -627,7 +627,7 @@ def _result(config, problem, static, knobs, front_fn, state, history, start, don
             if problem.report_raw_units
             else np.ones((problem.num_parties,))
         )
-        am = metrics.party_front_metrics(
+        am = metrics.front_metrics(
             jnp.asarray(a_g, jnp.float32), None, problem.partition, knobs.params.weights,
             raw_scale=jnp.asarray(scale, jnp.float32),
         )

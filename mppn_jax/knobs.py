@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mppn_jax import algorithms
+from mppn_jax.algorithms import Algorithm
 from mppn_jax.config import SBX_DEFAULT_BOX, Config, _fail
 
 
@@ -25,7 +27,7 @@ from mppn_jax.config import SBX_DEFAULT_BOX, Config, _fail
 class StaticConfig:
     """Hashable structure the jitted generation step closes over."""
 
-    algorithm: str
+    algorithm: Algorithm
     population_size: int
     num_params: int
     num_objectives: int
@@ -150,8 +152,10 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         clip, lo, hi = True, np.array([-SBX_DEFAULT_BOX]), np.array([SBX_DEFAULT_BOX])
     else:
         clip, lo, hi = False, np.zeros((1,)), np.zeros((1,))
+    algorithm = algorithms.get(config.algorithm)
+    algorithms.check_ranking(algorithm, 2 * config.population_size, problem.partition)
     static = StaticConfig(
-        algorithm=config.algorithm,
+        algorithm=algorithm,
         population_size=config.population_size,
         num_params=problem.num_params,
         num_objectives=m,

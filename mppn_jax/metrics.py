@@ -27,16 +27,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppn_jax import dominance
+from mppn_jax import sorting
 from mppn_jax.numerics import ordered_sum
 
 __all__ = [
     "hypervolume",
     "sparsity",
-    "party_front_metrics",
+    "front_metrics",
     "mphv",
     "mpsp",
-    "weights_from_eps",
     "adjusted_jain",
     "raw_hv_scale",
     "compiled_flops",
@@ -158,7 +157,7 @@ def sparsity(points: jax.Array, mask: jax.Array | None = None) -> jax.Array:
     unselected entries of a column are replaced by that column's largest selected value before
     the sort, so they land at the end and add zero-length gaps. Rows that are masked out or have
     a non-finite coordinate are not selected. No de-duplication here: a repeated point counts
-    towards ``|L|`` (see :func:`party_front_metrics` for set semantics).
+    towards ``|L|`` (see :func:`front_metrics` for set semantics).
 
     Args:
         points: ``(n, m)`` objective vectors.
@@ -186,17 +185,12 @@ def sparsity(points: jax.Array, mask: jax.Array | None = None) -> jax.Array:
 # --------------------------------------------------------------------------------------------
 
 
-def weights_from_eps(eps: jax.Array) -> jax.Array:
-    """Party weights ``w_k = 1 - eps_k`` (SPEC §7: ``eps`` is the initial negotiation vector)."""
-    return 1.0 - _as_float(eps)  # (K,)
-
-
 def mphv(hvs: jax.Array, weights: jax.Array) -> jax.Array:
     """Multi-party hypervolume (eq. 11): ``sum_k w_k * HV(L_k)``.
 
     Args:
         hvs: ``(K,)`` per-party hypervolumes.
-        weights: ``(K,)`` weights, by default ``1 - eps_init`` (:func:`weights_from_eps`).
+        weights: ``(K,)`` weights, by default ``1 - eps_init``.
 
     Returns:
         Scalar.
@@ -217,26 +211,26 @@ def mpsp(sps: jax.Array, weights: jax.Array) -> jax.Array:
     return ordered_sum(_as_float(weights) * _as_float(sps))
 
 
-def party_front_metrics(
+def front_metrics(
     g: jax.Array,
     mask: jax.Array | None,
     partition: Sequence[Sequence[int]],
     weights: jax.Array,
     raw_scale: jax.Array | None = None,
     dedup: bool = True,
-    duplicate_tol: float = dominance.DUPLICATE_TOL,
+    duplicate_tol: float = sorting.DUPLICATE_TOL,
 ) -> dict[str, jax.Array]:
     """Per-party HV and SP of a reported front, and their weighted sums MPHV / MPSP.
 
     For each party ``k``: ``L_k`` = the party-k non-dominated subset of the selected rows in
-    party k's (normalised) objectives (:func:`mppn_jax.dominance.nondominated`); then
+    party k's (normalised) objectives (:func:`mppn_jax.sorting.nondominated`); then
     ``hv_k = hypervolume(L_k)`` and ``sp_k = sparsity(L_k)``. Filtering matters for SP only
     (HV ignores dominated points anyway). Rows non-finite in party k's columns are ignored
     for party k.
 
     ``dedup`` (default ``True``): ``L_k`` is a *set* (eq. 12's ``M`` counts solutions of the
     front), so rows whose party-k vector repeats an earlier member of ``L_k`` (within
-    ``duplicate_tol``, by default the engine's :data:`mppn_jax.dominance.DUPLICATE_TOL`) are
+    ``duplicate_tol``, by default the engine's :data:`mppn_jax.sorting.DUPLICATE_TOL`) are
     dropped before SP. Without it, ``c`` copies of a point add ``c - 1`` zero gaps and shrink SP
     by the larger ``|L| - 1``. HV is unaffected.
 
@@ -244,8 +238,7 @@ def party_front_metrics(
         g: ``(n, M)`` normalised objectives (maximised, reference 0).
         mask: ``(n,)`` bool, rows of the reported front; ``None`` = all rows.
         partition: static objective indices per party, e.g. ``((0, 1), (2, 3))``.
-        weights: ``(K,)`` party weights (``1 - eps_init`` by default, see
-            :func:`weights_from_eps`).
+        weights: ``(K,)`` party weights (the run's default is ``1 - eps_init``).
         raw_scale: optional ``(K,)`` factor multiplying each ``hv_k`` before aggregation, e.g.
             :func:`raw_hv_scale` to report HV in raw units (normalised HV x prod(high - low)).
             SP is always in normalised units.
@@ -264,12 +257,12 @@ def party_front_metrics(
     mask = jnp.asarray(mask, dtype=bool)
     hvs, sps, sizes = [], [], []
     for party in partition:
-        cols = dominance.party_columns(g, party)  # (n, m_k)
+        cols = sorting.party_columns(g, party)  # (n, m_k)
         valid = mask & jnp.all(jnp.isfinite(cols), axis=-1)  # (n,)
         cols = jnp.where(valid[:, None], cols, 0)  # no NaN reaches the comparisons
-        front = dominance.nondominated(cols, valid)  # (n,)
+        front = sorting.nondominated(cols, valid)  # (n,)
         if dedup:
-            front = front & ~dominance.duplicates(cols, front, duplicate_tol)
+            front = front & ~sorting.duplicates(cols, front, duplicate_tol)
         hvs.append(hypervolume(cols, front))
         sps.append(sparsity(cols, front))
         sizes.append(jnp.sum(front).astype(jnp.int32))
@@ -320,7 +313,7 @@ def raw_hv_scale(
 ) -> np.ndarray:
     """Per-party factor turning normalised HV into raw units: ``prod_{i in party} (high_i - low_i)``.
 
-    Host (numpy) helper; pass the result as ``raw_scale`` to :func:`party_front_metrics`.
+    Host (numpy) helper; pass the result as ``raw_scale`` to :func:`front_metrics`.
 
     Args:
         low: ``(M,)`` per-objective reference values.

@@ -1,11 +1,10 @@
-"""ε-acceptance against a reference and the negotiation update (SPEC §2–§3).
+"""ε-acceptance against a reference and the negotiation update (docs/method.md §2–§3).
 
 Paper: Alg. 1 (multi-party ε-dominance sorting), §3.2 ("If one party fails to improve, ε for
 the other party is temporarily relaxed"), App. E Def. E.1–E.2 and Lemma 1, App. E.2 (hard
-constraints). Everything works on *normalised* objectives ``g`` (SPEC §1), maximised.
+constraints). Everything works on *normalised* objectives ``g`` (docs/method.md §1), maximised.
 
-Party k accepts x when ``g_i(x) >= ref_i - ε_k`` for all of its objectives i (additive form);
-``level_k(x) = max_i (ref_i - g_i(x))⁺`` is the smallest ε at which k accepts x.
+Party k accepts x when ``g_i(x) >= ref_i - ε_k`` for all of its objectives i (additive form).
 """
 
 from __future__ import annotations
@@ -44,7 +43,7 @@ def membership(partition: Sequence[Sequence[int]], num_objectives: int) -> np.nd
 def reference_point(
     g: jax.Array, valid: jax.Array, fixed_mask: jax.Array, fixed_values: jax.Array
 ) -> jax.Array:
-    """Per-objective reference in normalised units (SPEC §2).
+    """Per-objective reference in normalised units (docs/method.md §2).
 
     Objectives whose party uses ``"ideal"`` take the best valid value in ``g``; the others take
     the fixed (already normalised) value.
@@ -62,22 +61,6 @@ def reference_point(
     # With no valid member the ideal is -inf; 0 keeps later arithmetic finite.
     ideal = jnp.where(jnp.isfinite(ideal), ideal, 0.0)
     return jnp.where(fixed_mask, fixed_values, ideal)
-
-
-def levels(g: jax.Array, ref: jax.Array, member: np.ndarray) -> jax.Array:
-    """``level_k(x) = max_{i in k} (ref_i - g_i(x))⁺`` for every row and party.
-
-    Args:
-        g: ``(n, M)``.
-        ref: ``(M,)``.
-        member: static ``(K, M)`` party membership.
-
-    Returns:
-        ``(n, K)`` levels (NaN rows give NaN; mask them with ``valid``).
-    """
-    short = jnp.maximum(ref[None, :] - g, 0.0)  # (n, M)
-    per_party = jnp.where(jnp.asarray(member)[None, :, :], short[:, None, :], 0.0)  # (n, K, M)
-    return jnp.max(per_party, axis=-1)
 
 
 def acceptance(
@@ -111,7 +94,7 @@ def update(
     epsilon_min: jax.Array,
     epsilon_max: jax.Array,
 ) -> NegotiationState:
-    """One negotiation update (SPEC §3).
+    """One negotiation update (docs/method.md §3).
 
     1. ``|F_joint| >= τ``: every party shrinks, ``ε ← max(ε·Δε, ε_min)``.
     2. otherwise each party k whose HV did not increase relaxes every *other* party j:

@@ -1,4 +1,4 @@
-"""Observation normalisation for evolved policies (SPEC §5; ARS, Mania et al. 2018, "V2").
+"""Observation normalisation for evolved policies (docs/method.md §5; ARS, Mania et al. 2018, "V2").
 
 A running mean and variance of the policies' inputs over every member's rollouts, merged once
 per generation inside the jitted step with the parallel (Chan et al. 1979) form of Welford's

@@ -1,4 +1,4 @@
-"""Deterministic policies over a flat parameter vector (SPEC §5: a solution is θ).
+"""Deterministic policies over a flat parameter vector (docs/method.md §5: a solution is θ).
 
 Two kinds: ``"mlp"`` (hidden layers of ``hidden_sizes``, the paper-fidelity default) and
 ``"linear"`` (one affine layer, the ARS policy class of Mania et al. 2018). The policy is a flax

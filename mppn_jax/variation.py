@@ -1,6 +1,6 @@
 """Variation operators besides DE: SBX + polynomial mutation, and Gaussian parameter noise.
 
-SPEC §5 fixes DE/rand/1/bin (``mppn_jax.de``) as the paper's variation; in policy space, with
+docs/method.md §5 fixes DE/rand/1/bin (``mppn_jax.de``) as the paper's variation; in policy space, with
 thousands of weights, CR = 0.9 moves nearly every weight at once, so the engine offers two
 operators that move parameters more locally, behind the ``variation`` config field:
 
@@ -159,7 +159,7 @@ def gaussian(key: jax.Array, population: jax.Array, knobs, bounds: Bounds) -> ja
 
 
 def de_variation(key: jax.Array, population: jax.Array, knobs, bounds: Bounds) -> jax.Array:
-    """DE/rand/1/bin with the knobs' F and CR (SPEC §5)."""
+    """DE/rand/1/bin with the knobs' F and CR (docs/method.md §5)."""
     return de.de_rand_1_bin(key, population, knobs.F, knobs.CR, bounds)
 
 

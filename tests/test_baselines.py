@@ -1,4 +1,4 @@
-"""The baselines of SPEC §8 and the hard-constraint mode of ``mppn`` (SPEC §3, App. E.2).
+"""The baselines of docs/method.md §8 and the hard-constraint mode of ``mppn`` (docs/method.md §3, App. E.2).
 
 Golden orderings are hand-derived in the comments; NSGA-II's and OptMPNDS2's fronts are also
 checked against pymoo's non-dominated sorting. The hard-constraint property is checked on
@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
-from mppn_jax import Config, evolve, selection
+from mppn_jax import Config, algorithms, evolve
 from mppn_jax.config import ConfigError
 from mppn_jax.knobs import resolve
 from mppn_jax.evolve import _cached_problem, jitted_engine
-from mppn_jax.selection import RankInputs
+from mppn_jax.algorithms import RankInputs
 
 
 def _inputs(g=None, levels=None, violation=None, partition=((0, 1), (2,)), valid=None):
@@ -26,7 +26,7 @@ def _inputs(g=None, levels=None, violation=None, partition=((0, 1), (2,)), valid
     levels = jnp.zeros((n, 2), jnp.int32) if levels is None else jnp.asarray(levels, jnp.int32)
     valid = jnp.ones((n,), bool) if valid is None else jnp.asarray(valid)
     violation = jnp.zeros((n,), jnp.float32) if violation is None else jnp.asarray(violation, jnp.float32)
-    return RankInputs(g=g, valid=valid, party_front=levels, accept=jnp.ones((n, 2), bool),
+    return RankInputs(g=g, valid=valid, party_ranks=levels, accept=jnp.ones((n, 2), bool),
                       violation=violation, partition=partition)
 
 
@@ -40,7 +40,7 @@ def test_nsga2_golden_all_objectives_in_one_space():
     # Maximised (e0, e1, s): A = (1, 0, 0) and B = (0, 1, 0) and C = (0, 0, 1) are mutually
     # non-dominated; D = (0, 0, 0.5) is dominated by C only; E = (0, 0, 0) by all.
     g = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 0.5], [0, 0, 0]]
-    assert _order_classes(jax.jit(selection.rank_nsga2)(_inputs(g))) == [0, 0, 0, 1, 2]
+    assert _order_classes(jax.jit(algorithms.nsga2.rank)(_inputs(g))) == [0, 0, 0, 1, 2]
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -50,8 +50,8 @@ def test_nsga2_and_optmpnds2_match_pymoo(seed):
     levels = rng.integers(0, 4, (24, 2))
     ref_g = NonDominatedSorting().do(-g, return_rank=True)[1]
     ref_l = NonDominatedSorting().do(levels.astype(float), return_rank=True)[1]  # levels minimised
-    np.testing.assert_array_equal(selection.rank_nsga2(_inputs(g)), ref_g)
-    np.testing.assert_array_equal(selection.rank_optmpnds2(_inputs(levels=levels)), ref_l)
+    np.testing.assert_array_equal(algorithms.nsga2.rank(_inputs(g)), ref_g)
+    np.testing.assert_array_equal(algorithms.optmpnds2.rank(_inputs(levels=levels)), ref_l)
 
 
 def test_cnsga2_golden_feasible_first_then_least_violation():
@@ -66,7 +66,7 @@ def test_cnsga2_golden_feasible_first_then_least_violation():
         [0.1, 0.9, 0],  # 6 feasible; dominated only by the infeasible 3, so front 0
     ]
     viol = [0, 0, 0, 0.3, 0.1, 0.1, 0]
-    key = np.asarray(jax.jit(selection.rank_cnsga2)(_inputs(g, violation=viol)))
+    key = np.asarray(jax.jit(algorithms.cnsga2.rank)(_inputs(g, violation=viol)))
     assert _order_classes(key) == [0, 0, 1, 3, 2, 2, 0]
     assert key[[3, 4, 5]].min() > key[[0, 1, 2, 6]].max()  # every feasible member first
 
@@ -77,7 +77,7 @@ def test_optmpnds_golden():
     # Left over: b, d (max 1, sum 1) then f (max 2, sum 2).
     levels = [[0, 0], [0, 1], [1, 1], [1, 0], [2, 2], [0, 2], [3, 1]]
     #          a       b       c       d       e       f       g
-    key = jax.jit(selection.rank_optmpnds)(_inputs(levels=levels))
+    key = jax.jit(algorithms.optmpnds.rank)(_inputs(levels=levels))
     assert _order_classes(key) == [0, 4, 1, 4, 2, 5, 3]
 
 
@@ -85,11 +85,11 @@ def test_optmpnds_max_level_rule_when_no_member_is_level_in_every_party():
     # FNo 0: nobody at (0, 0), max level 0: nobody. FNo 1: nobody at (1, 1), max level 1:
     # (0, 1) and (1, 0). FNo 2: (2, 2) is all-equal. Then (0, 3) by its max level 3.
     levels = [[0, 1], [1, 0], [2, 2], [0, 3]]
-    assert _order_classes(selection.rank_optmpnds(_inputs(levels=levels))) == [0, 0, 1, 2]
+    assert _order_classes(algorithms.optmpnds.rank(_inputs(levels=levels))) == [0, 0, 1, 2]
 
 
 def test_every_ranking_is_selectable_and_runs():
-    for alg in sorted(selection.RANKINGS):
+    for alg in algorithms.names():
         r = evolve(Config(env="mp_cargorobot", algorithm=alg, population_size=8, generations=2, progress=False))
         assert r.fitness.shape == (8, 4) and np.all(np.isfinite(r.fitness)), alg
 
@@ -107,7 +107,7 @@ def test_thresholds_resolve_to_normalised_units_and_validate():
     np.testing.assert_allclose(np.asarray(knobs.tables.thresholds)[safety], 0.25, rtol=1e-5)
     with pytest.raises(ConfigError, match="constraint_thresholds"):
         resolve(cfg.replace(constraint_thresholds=(0.0,)), problem)
-    with pytest.raises(ConfigError, match="hard_constraints.*needs 'mppn'"):
+    with pytest.raises(ConfigError, match="hard_constraints.*needs one that negotiates ε, e.g. 'mppn'"):
         Config(env="mp_cargorobot", algorithm="nsga2", hard_constraints=True)
 
 

@@ -1,10 +1,10 @@
-"""One notion of "duplicate" for the engine and the metrics (SPEC §4, §6–§7).
+"""One notion of "duplicate" for the engine and the metrics (docs/method.md §4, §6–§7).
 
 The engine drops copies from the front (and ranks them last in selection, and keeps one in the
-archive) at ``Config.duplicate_tol``; ``metrics.party_front_metrics`` drops copies from each
+archive) at ``Config.duplicate_tol``; ``metrics.front_metrics`` drops copies from each
 party's ``L_k`` before sparsity. When the two tolerances differ, a pair of points the engine
 counts as one solution is two in the metrics (``front_size`` per party disagrees and SP changes),
-or the reverse. Both default to ``dominance.DUPLICATE_TOL``, and the engine hands the run's
+or the reverse. Both default to ``sorting.DUPLICATE_TOL``, and the engine hands the run's
 tolerance to the metrics.
 """
 
@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppn_jax import Config, archive, dominance, function_problem, metrics
+from mppn_jax import Config, archive, function_problem, metrics, sorting
 from mppn_jax.knobs import resolve
 from mppn_jax.engine import make_engine
 
@@ -44,10 +44,10 @@ def _engine_front(points, partition, config):
 
 
 def test_every_default_is_the_one_constant():
-    assert Config().duplicate_tol == dominance.DUPLICATE_TOL
-    assert inspect.signature(dominance.duplicates).parameters["atol"].default == dominance.DUPLICATE_TOL
-    sig = inspect.signature(metrics.party_front_metrics)
-    assert sig.parameters["duplicate_tol"].default == dominance.DUPLICATE_TOL
+    assert Config().duplicate_tol == sorting.DUPLICATE_TOL
+    assert inspect.signature(sorting.duplicates).parameters["atol"].default == sorting.DUPLICATE_TOL
+    sig = inspect.signature(metrics.front_metrics)
+    assert sig.parameters["duplicate_tol"].default == sorting.DUPLICATE_TOL
 
 
 def test_points_1e7_apart_are_one_solution_for_the_engine_and_for_the_metrics():
@@ -58,7 +58,7 @@ def test_points_1e7_apart_are_one_solution_for_the_engine_and_for_the_metrics():
     # The metrics on their own, at their defaults, on the whole set: one party, so L_0 is the
     # party's non-dominated set, and it must hold the same three solutions.
     weights = jnp.ones((1,), jnp.float32)
-    m_default = metrics.party_front_metrics(jnp.asarray(POINTS), None, ONE_PARTY, weights)
+    m_default = metrics.front_metrics(jnp.asarray(POINTS), None, ONE_PARTY, weights)
     assert int(m_default["front_size"][0]) == 3
     # ... with the sparsity of the three distinct points (gaps 0.3, 0.3 per objective over |L|-1 = 2).
     np.testing.assert_allclose(float(m_default["sp"][0]), 4 * 0.3**2 / 2, rtol=1e-5)
@@ -85,6 +85,6 @@ def test_a_configured_tolerance_reaches_the_front_metrics():
                     epsilon_init=0.5)
     mask, m_engine, _, _ = _engine_front(points, partition, config)
     np.testing.assert_array_equal(mask, [True, True, True, False])
-    want = metrics.party_front_metrics(jnp.asarray(points[[0, 2]]), None, partition, jnp.ones((2,)))
+    want = metrics.front_metrics(jnp.asarray(points[[0, 2]]), None, partition, jnp.ones((2,)))
     np.testing.assert_allclose(float(m_engine["sp"][0]), float(want["sp"][0]), rtol=1e-5)  # 2·0.6² / 1
     np.testing.assert_allclose(float(m_engine["sp"][0]), 0.72, rtol=1e-5)

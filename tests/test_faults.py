@@ -11,7 +11,7 @@ Two problems built with ``function_problem``:
 
 The run must complete, never select an invalid member while a valid one is available, keep
 non-finite rows out of the front and the archive, and report the invalid members of C in
-``history["num_invalid"]`` (SPEC §6). Selection sorts invalid members last, so the parents of a
+``history["num_invalid"]`` (docs/method.md §6). Selection sorts invalid members last, so the parents of a
 generation hold invalid members only when its predecessor's C had fewer than N valid ones:
 
     num_invalid[g] = invalid parents[g] + faults(Q_g),

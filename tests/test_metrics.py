@@ -1,4 +1,4 @@
-"""Tests for mppn_jax.metrics (SPEC §7; paper §5.1 eq. 9-13, App. D.4 eq. 38-40, D.7).
+"""Tests for mppn_jax.metrics (docs/method.md §7; paper §5.1 eq. 9-13, App. D.4 eq. 38-40, D.7).
 
 Expected values come from independent libraries (moocore, pymoo) or are computed by hand in
 the comments; nothing is compared against a stored output of the code under test.
@@ -19,7 +19,7 @@ hv_jit = jax.jit(metrics.hypervolume)
 sp_jit = jax.jit(metrics.sparsity)
 jain_jit = jax.jit(metrics.adjusted_jain)
 PARTITION = ((0, 1), (2, 3))
-pfm_jit = jax.jit(metrics.party_front_metrics, static_argnames=("partition", "dedup"))
+pfm_jit = jax.jit(metrics.front_metrics, static_argnames=("partition", "dedup"))
 
 N_PAD = 40  # random sets use a fixed padded shape so each dimension compiles once
 
@@ -200,8 +200,8 @@ G = np.array(
 G_MASK = np.array([True, True, True, True, False])
 
 
-def test_party_front_metrics_golden():
-    w = metrics.weights_from_eps(jnp.asarray([0.5, 0.5]))
+def test_front_metrics_golden():
+    w = 1.0 - jnp.asarray([0.5, 0.5])  # the default weights 1 − ε_init
     out = pfm_jit(jnp.asarray(G), jnp.asarray(G_MASK), partition=PARTITION, weights=w)
     np.testing.assert_allclose(np.asarray(out["hv"]), [0.52, 0.34], atol=1e-6)
     np.testing.assert_allclose(np.asarray(out["sp"]), [0.32, 0.365], atol=1e-6)
@@ -212,7 +212,7 @@ def test_party_front_metrics_golden():
         assert np.all(np.isfinite(np.asarray(v)))
 
 
-def test_party_front_metrics_no_dedup_and_raw_scale():
+def test_front_metrics_no_dedup_and_raw_scale():
     w = jnp.asarray([1.0, 0.0])
     scale = metrics.raw_hv_scale([0, 0, -1, 0], [2, 1, 1, 1.5], PARTITION)  # (2*1, 2*1.5)
     np.testing.assert_allclose(scale, [2.0, 3.0])
@@ -233,7 +233,6 @@ def test_mphv_mpsp_helpers():
     assert float(metrics.mpsp(jnp.asarray([0.1, 0.3]), jnp.asarray([1.0, 0.5]))) == (
         pytest.approx(0.25)
     )
-    np.testing.assert_allclose(np.asarray(metrics.weights_from_eps([0.5, 0.2])), [0.5, 0.8])
 
 
 # ------------------------------------------------------------------------------------------

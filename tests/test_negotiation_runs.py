@@ -1,4 +1,4 @@
-"""The negotiation of ε (SPEC §3) followed through real ``evolve`` runs.
+"""The negotiation of ε (docs/method.md §3) followed through real ``evolve`` runs.
 
 ``test_operators`` checks ``negotiation.update`` on hand-made inputs; here the rule is checked
 where it matters: inside the jitted generation step, fed by the step's own ``|F_joint|`` and
@@ -9,7 +9,7 @@ party HVs. The problems are built so that each party's HV behaviour is known by 
   (1-D: the best ``θ_0`` of the selected population) is at most 1, and a hand-made initial
   population fixes its starting value: 0.5 (room to improve) or 1 (optimal from the start).
 
-Expected ε sequences are computed by hand from the rule (SPEC §3):
+Expected ε sequences are computed by hand from the rule (docs/method.md §3):
 
 1. ``|F_joint| ≥ τ``: every ``ε ← max(ε·Δε, ε_min)``;
 2. otherwise every party k whose HV did not increase relaxes every other party j:

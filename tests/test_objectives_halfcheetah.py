@@ -54,7 +54,7 @@ def test_forward_speed_is_abs_torso_velocity(cheetah, vx):
     s = step(_state_with(env, reset, qvel=qvel), jnp.zeros(env.action_size))
     before, after = _c_torso_after(env, env.init_qpos, qvel, np.zeros(env.action_size))
     expected = abs(after[0] - before[0]) / env.dt
-    assert float(s.metrics["forward_speed"]) > 1.0  # moving either way counts (|v_x|, SPEC §9)
+    assert float(s.metrics["forward_speed"]) > 1.0  # moving either way counts (|v_x|, docs/method.md §9)
     np.testing.assert_allclose(float(s.metrics["forward_speed"]), expected, rtol=1e-3)
     np.testing.assert_allclose(float(s.metrics["vertical_speed"]), -abs(after[2] - before[2]) / env.dt, atol=1e-3)
 

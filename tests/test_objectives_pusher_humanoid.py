@@ -151,7 +151,7 @@ def test_humanoid_forward_speed_is_com_velocity(humanoid):
     qpos[2] = 3.0  # airborne: no contact disturbs the horizontal motion
     rest, _, _, _ = terms_of(humanoid, qpos, np.zeros(m.nv), np.zeros(17))
     assert rest["forward_speed"] < 1e-3
-    for vx in (1.0, -1.0):  # |v_x|: moving backwards counts the same (paper, SPEC §9)
+    for vx in (1.0, -1.0):  # |v_x|: moving backwards counts the same (paper, docs/method.md §9)
         qvel = np.zeros(m.nv)
         qvel[0] = vx
         d = mujoco.MjData(m)

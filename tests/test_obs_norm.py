@@ -1,4 +1,4 @@
-"""Observation normalisation (SPEC §5) and the linear policy.
+"""Observation normalisation (docs/method.md §5) and the linear policy.
 
 Oracles: numpy's mean and variance; the observations of an eager Python rollout of each
 member; golden hashes of runs made before normalisation existed (commit 75f24fc), which

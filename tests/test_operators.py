@@ -1,6 +1,6 @@
-"""Tests for the evolutionary operators: dominance, selection, negotiation, DE (SPEC §2-§5).
+"""Tests for the evolutionary operators: dominance, selection, negotiation, DE (docs/method.md §2-§5).
 
-Every objective is maximised (SPEC §1). Expected values come from hand-labelled golden cases
+Every objective is maximised (docs/method.md §1). Expected values come from hand-labelled golden cases
 (derivations in the comments) or from independent libraries: pymoo / moocore for
 non-dominated sorting (both minimise by default, so points are negated or ``maximise=True``)
 and pymoo's crowding distance (which returns the per-objective SUM divided by M, so ours is
@@ -21,39 +21,38 @@ import pytest
 from pymoo.operators.survival.rank_and_crowding.metrics import calc_crowding_distance
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
-from mppn_jax import de, dominance, negotiation, selection
+from mppn_jax import algorithms, de, negotiation, selection, sorting
 from mppn_jax.negotiation import NegotiationState
-from mppn_jax.selection import RankInputs
+from mppn_jax.algorithms import RankInputs
 
 # ------------------------------------------------------------------------------------------
 # Module-level jitted wrappers: each shape compiles once for the whole module.
 # ------------------------------------------------------------------------------------------
 
-front_jit = jax.jit(dominance.front_indices)
-nondom_jit = jax.jit(dominance.nondominated)
-dup_jit = jax.jit(dominance.duplicates, static_argnames=("atol",))
-mp_dom_jit = jax.jit(dominance.mp_dominance_matrix, static_argnames=("partition",))
-mp_nd_jit = jax.jit(dominance.mp_nondominated, static_argnames=("partition",))
+front_jit = jax.jit(sorting.pareto_ranks)
+nondom_jit = jax.jit(sorting.nondominated)
+dup_jit = jax.jit(sorting.duplicates, static_argnames=("atol",))
+mp_dom_jit = jax.jit(sorting.mp_dominance_matrix, static_argnames=("partition",))
+mp_nd_jit = jax.jit(sorting.mp_nondominated, static_argnames=("partition",))
 
-crowd_jit = jax.jit(selection.crowding_distance)
-rank_mppn_jit = jax.jit(selection.rank_mppn)
-rank_mpnds_jit = jax.jit(selection.rank_mpnds)
+crowd_jit = jax.jit(sorting.crowding_distance)
+rank_mppn_jit = jax.jit(algorithms.mppn.rank)
+rank_mpnds_jit = jax.jit(algorithms.mpnds.rank)
 
 
 @jax.jit
 def select_mppn(inputs, dup):
-    return selection.environmental_selection(inputs, selection.rank_mppn(inputs), dup)
+    return selection.environmental_selection(inputs.g, inputs.valid, algorithms.mppn.rank(inputs), dup)
 
 
 @jax.jit
 def select_mpnds(inputs, dup):
-    return selection.environmental_selection(inputs, selection.rank_mpnds(inputs), dup)
+    return selection.environmental_selection(inputs.g, inputs.valid, algorithms.mpnds.rank(inputs), dup)
 
 
 PARTITION = ((0, 1), (2, 3))
 MEM2 = negotiation.membership(PARTITION, 4)
 ref_jit = jax.jit(negotiation.reference_point)
-levels_jit = jax.jit(lambda g, ref: negotiation.levels(g, ref, MEM2))
 accept_jit = jax.jit(lambda g, valid, ref, eps: negotiation.acceptance(g, valid, ref, eps, MEM2))
 update_jit = jax.jit(negotiation.update)
 
@@ -90,12 +89,12 @@ GOLDEN_2D = np.array(
 GOLDEN_2D_FRONTS = np.array([0, 0, 0, 1, 2, 4, 0, 1, 1, 3, 5, 2])
 
 
-def test_front_indices_golden_2d():
+def test_pareto_ranks_golden_2d():
     got = np.asarray(front_jit(jnp.asarray(GOLDEN_2D), jnp.ones(len(GOLDEN_2D), bool)))
     np.testing.assert_array_equal(got, GOLDEN_2D_FRONTS)
 
 
-def test_front_indices_golden_invalid_rows():
+def test_pareto_ranks_golden_invalid_rows():
     # Two invalid rows: one that would dominate everything, one NaN. They get index n and
     # the valid rows keep their hand-labelled fronts.
     pts = np.vstack([GOLDEN_2D[:6], [[100.0, 100.0]], GOLDEN_2D[6:], [[np.nan, 3.0]]]).astype(np.float32)
@@ -110,7 +109,7 @@ def test_front_indices_golden_invalid_rows():
 
 @pytest.mark.parametrize("d", [2, 3, 4])
 @pytest.mark.parametrize("seed", range(4))
-def test_front_indices_vs_pymoo_moocore(d, seed):
+def test_pareto_ranks_vs_pymoo_moocore(d, seed):
     rng = np.random.default_rng(100 * d + seed)
     if seed % 2 == 0:
         pts = rng.integers(0, 4, size=(N_PAD, d)).astype(np.float32)  # many ties and copies
@@ -346,7 +345,7 @@ def _sel_inputs():
     return RankInputs(
         g=jnp.asarray(SEL_G),
         valid=jnp.asarray(SEL_VALID),
-        party_front=jnp.asarray(SEL_PF),
+        party_ranks=jnp.asarray(SEL_PF),
         accept=jnp.asarray(SEL_ACC),
     )
 
@@ -423,9 +422,9 @@ def test_selection_random_invariants(seed):
     acc = (rng.random((n, 2)) < 0.6) & valid[:, None]
     dup = np.asarray(dup_jit(gj, vj))
     assert dup.any(), "the random case should contain duplicates"
-    inputs = RankInputs(g=gj, valid=vj, party_front=jnp.asarray(pf), accept=jnp.asarray(acc))
+    inputs = RankInputs(g=gj, valid=vj, party_ranks=jnp.asarray(pf), accept=jnp.asarray(acc))
 
-    # rank_mppn orders exactly like the pair (group, ΣL) (SPEC §4)
+    # rank_mppn orders exactly like the pair (group, ΣL) (docs/method.md §4)
     group = 2 - acc.sum(axis=1)
     lsum = pf.sum(axis=1)
     prim = np.asarray(rank_mppn_jit(inputs)).astype(np.int64)
@@ -490,14 +489,12 @@ def test_reference_point_random(seed):
     np.testing.assert_array_equal(got, expected)
 
 
-def test_levels_and_acceptance_golden():
-    # ideal ref = (1,1,1,1).
-    # party 0 levels: x0 max(0, .5) = .5, x1 max(.5, 0) = .5, x2 max(.25,.25) = .25, x3 .75
-    # party 1 levels: x0 max(.75,.25) = .75, x1 max(0, .5) = .5, x2 max(.5, 0) = .5, x3 1
+def test_acceptance_golden():
+    # ideal ref = (1,1,1,1). The smallest ε at which each party accepts, max_i (ref_i - g_i)⁺:
+    # party 0: x0 max(0, .5) = .5, x1 max(.5, 0) = .5, x2 max(.25,.25) = .25, x3 .75
+    # party 1: x0 max(.75,.25) = .75, x1 max(0, .5) = .5, x2 max(.5, 0) = .5, x3 1
     g, valid = jnp.asarray(NEG_G), jnp.asarray(NEG_VALID)
     ref = jnp.ones(4, jnp.float32)
-    lv = np.asarray(levels_jit(g, ref))
-    np.testing.assert_array_equal(lv[:4], [[0.5, 0.75], [0.5, 0.5], [0.25, 0.5], [0.75, 1.0]])
     # ε = (0.25, 0.5): party 0 accepts only x2 (exactly on the boundary), party 1 x1 and x2.
     acc = np.asarray(accept_jit(g, valid, ref, jnp.asarray([0.25, 0.5], jnp.float32)))
     np.testing.assert_array_equal(
@@ -548,7 +545,7 @@ def test_lemma1_acceptance_nested_in_epsilon(seed):
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_levels_consistent_with_acceptance(seed):
+def test_acceptance_matches_the_smallest_accepting_epsilon(seed):
     # all values are multiples of 1/8, so ref - g, ε and the comparisons are exact
     n = 24
     rng = np.random.default_rng(seed)
@@ -556,11 +553,9 @@ def test_levels_consistent_with_acceptance(seed):
     valid = rng.random(n) < 0.85
     gj, vj = jnp.asarray(g), jnp.asarray(valid)
     for ref in (ref_jit(gj, vj, NO_FIX, ZERO4), jnp.asarray(rng.integers(0, 9, size=4) / 8.0, jnp.float32)):
-        lv = np.asarray(levels_jit(gj, ref))
-        # independent recomputation of level_k = max_i (ref_i - g_i)^+
+        # the smallest ε at which party k accepts x: max_i (ref_i - g_i)^+ over k's objectives
         r = np.asarray(ref)
-        exp_lv = np.stack([np.max(np.maximum(r[list(p)] - g[:, list(p)], 0.0), axis=1) for p in PARTITION], 1)
-        np.testing.assert_array_equal(lv, exp_lv)
+        lv = np.stack([np.max(np.maximum(r[list(p)] - g[:, list(p)], 0.0), axis=1) for p in PARTITION], 1)
         for e0, e1 in itertools.product(range(0, 9, 2), repeat=2):
             eps = np.array([e0, e1], np.float32) / 8.0
             acc = np.asarray(accept_jit(gj, vj, ref, jnp.asarray(eps)))

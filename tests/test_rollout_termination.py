@@ -1,4 +1,4 @@
-"""Episode objectives when an env keeps stepping after termination (SPEC §9).
+"""Episode objectives when an env keeps stepping after termination (docs/method.md §9).
 
 The rollout runs a fixed horizon T and masks the steps after ``done``. An env is free to return
 garbage there (a physics state that has blown up, a division by a zero remaining distance): here

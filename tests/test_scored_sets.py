@@ -1,6 +1,6 @@
-"""SPEC §6–§7 (revision 2): the headline metrics score ``front``, the population's unique valid
+"""docs/method.md §6–§7 (revision 2): the headline metrics score ``front``, the population's unique valid
 MP-non-dominated members, for every algorithm; ``consensus`` (the members every party accepts at
-the final ε) is reported beside it; |F_joint| counts unique members (SPEC §2).
+the final ε) is reported beside it; |F_joint| counts unique members (docs/method.md §2).
 
 Oracles: moocore's hypervolume, a brute-force MP-dominance check, hand-computed ε updates."""
 
@@ -17,7 +17,7 @@ import pytest
 from mppn_jax import Config, dtlz2, evolve, function_problem
 from mppn_jax.knobs import resolve
 from mppn_jax.engine import make_engine
-from mppn_jax.selection import RANKINGS
+from mppn_jax import algorithms
 
 PARTITION = ((0, 1), (2, 3))
 
@@ -88,7 +88,7 @@ def test_headline_scores_the_population_front_not_the_consensus(hand_engine):
     assert int(m["front_size"]) == 4 and int(m["consensus_size"]) == 1
 
 
-@pytest.mark.parametrize("algorithm", sorted(RANKINGS))
+@pytest.mark.parametrize("algorithm", algorithms.names())
 def test_every_algorithm_reports_the_mp_front_of_its_final_population(algorithm):
     problem = dtlz2(num_objectives=4, k=3, partition=PARTITION)
     r = evolve(Config(env="dtlz2", algorithm=algorithm, population_size=8, generations=3, metric_weights=(0.5, 0.5),

@@ -1,8 +1,12 @@
-"""Pareto and multi-party Pareto dominance as fixed-shape array operators.
+"""Sorting a candidate set: dominance, Pareto ranks, duplicates, crowding distance.
 
 Paper: Def. 3.1 (one-party Pareto dominance), Def. 3.2 (multi-party dominance), Def. 3.3
-(MP-Pareto front). SPEC §1: every objective is maximised, so ``a`` dominates ``b`` when
-``a >= b`` everywhere and ``a > b`` somewhere.
+(MP-Pareto front); NSGA-II's crowding distance. docs/method.md §1: every objective is maximised, so ``a``
+dominates ``b`` when ``a >= b`` everywhere and ``a > b`` somewhere.
+
+Words: the *Pareto rank* of a row is its non-dominated-sorting front index (0 = non-dominated);
+in one party's objectives it is the paper's "level" ``L_k(x)``. (The ε test of a party is
+*acceptance*, in ``negotiation``.)
 
 All functions take a ``valid`` mask instead of variable-length sets (EvoX ``non_dominate``
 style): invalid rows (padding, NaN/inf objectives) neither dominate nor are counted.
@@ -15,9 +19,11 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 
+from mppn_jax.numerics import divide, ordered_sum
+
 # The one default tolerance (normalised units, per objective) within which two objective vectors
-# are "the same solution" (SPEC §4). ``Config.duplicate_tol``, :func:`duplicates` and the
-# metrics' de-duplication of a front (``metrics.party_front_metrics``) all default to it, so the
+# are "the same solution" (docs/method.md §4). ``Config.duplicate_tol``, :func:`duplicates` and the
+# metrics' de-duplication of a front (``metrics.front_metrics``) all default to it, so the
 # engine's front and the metrics computed on it count the same set. (float32 values near 1 are
 # 1.2e-7 apart, so a tolerance much below 1e-7 would only ever match bitwise copies.)
 DUPLICATE_TOL = 1e-6
@@ -41,19 +47,19 @@ def dominance_matrix(points: jax.Array, valid: jax.Array | None = None) -> jax.A
     return dom
 
 
-def front_indices_from_matrix(dom: jax.Array, valid: jax.Array | None = None) -> jax.Array:
-    """Non-dominated-sorting front index (0 = first front) from a dominance matrix.
+def pareto_ranks_from_matrix(dom: jax.Array, valid: jax.Array | None = None) -> jax.Array:
+    """Pareto rank (non-dominated-sorting front index, 0 = first front) from a dominance matrix.
 
-    The front index of ``j`` equals the length of the longest dominance chain ending at ``j``
+    The Pareto rank of ``j`` equals the length of the longest dominance chain ending at ``j``
     (the fronts of NSGA-II's peeling), found by relaxing ``rank_j = max_{i dom j} rank_i + 1``
     to its fixed point; it needs at most ``n`` sweeps and usually a handful.
 
     Args:
         dom: ``(n, n)`` bool, ``dom[i, j]`` = i dominates j.
-        valid: ``(n,)`` bool; invalid rows get index ``n``.
+        valid: ``(n,)`` bool; invalid rows get rank ``n``.
 
     Returns:
-        ``(n,)`` int32 front indices.
+        ``(n,)`` int32 Pareto ranks.
     """
     n = dom.shape[0]
 
@@ -76,17 +82,17 @@ def front_indices_from_matrix(dom: jax.Array, valid: jax.Array | None = None) ->
     return rank.astype(jnp.int32)
 
 
-def front_indices(points: jax.Array, valid: jax.Array | None = None) -> jax.Array:
-    """Pareto front index of every row among all valid rows (0 = non-dominated).
+def pareto_ranks(points: jax.Array, valid: jax.Array | None = None) -> jax.Array:
+    """Pareto rank of every row among all valid rows (0 = non-dominated).
 
     Args:
         points: ``(n, m)`` objective vectors (maximised).
-        valid: ``(n,)`` bool mask; invalid rows get index ``n``.
+        valid: ``(n,)`` bool mask; invalid rows get rank ``n``.
 
     Returns:
         ``(n,)`` int32.
     """
-    return front_indices_from_matrix(dominance_matrix(points, valid), valid)
+    return pareto_ranks_from_matrix(dominance_matrix(points, valid), valid)
 
 
 def nondominated(points: jax.Array, valid: jax.Array | None = None) -> jax.Array:
@@ -142,7 +148,7 @@ def mp_nondominated(
 def duplicates(points: jax.Array, valid: jax.Array | None = None, atol: float = DUPLICATE_TOL) -> jax.Array:
     """Mask of rows whose objective vector equals an earlier valid row's within ``atol``.
 
-    SPEC §4: duplicates are ranked after every unique member (pymoo's duplicate elimination).
+    docs/method.md §4: duplicates are ranked after every unique member (pymoo's duplicate elimination).
 
     Args:
         points: ``(n, m)``.
@@ -159,3 +165,44 @@ def duplicates(points: jax.Array, valid: jax.Array | None = None, atol: float = 
     if valid is not None:
         same = same & valid[None, :] & valid[:, None]
     return jnp.any(same, axis=1)
+
+
+def crowding_distance(g: jax.Array, stratum: jax.Array, include: jax.Array) -> jax.Array:
+    """NSGA-II crowding distance within strata, fixed shape.
+
+    For each objective, members of a stratum are sorted by value; interior members add
+    ``(next − prev) / (max − min)`` of their stratum (0 when the stratum's range is 0),
+    boundary members get +∞ (so strata of size ≤ 2 are all +∞). Ties break by index.
+
+    Args:
+        g: ``(n, M)`` objectives.
+        stratum: ``(n,)`` int stratum id.
+        include: ``(n,)`` bool; excluded rows get 0 and do not neighbour anyone.
+
+    Returns:
+        ``(n,)`` crowding distances.
+    """
+    n, m = g.shape
+    idx = jnp.arange(n)
+    # Every excluded row becomes a stratum of its own, after all real ones.
+    big = jnp.max(jnp.where(include, stratum, 0)) + 1
+    strat = jnp.where(include, stratum, big + idx)
+
+    def per_objective(values):
+        order = jnp.lexsort((idx, values, strat))  # primary key last
+        s = strat[order]
+        v = values[order]
+        pos = jnp.arange(n)
+        first = jnp.concatenate([jnp.array([True]), s[1:] != s[:-1]])
+        last = jnp.concatenate([s[1:] != s[:-1], jnp.array([True])])
+        start = jax.lax.cummax(jnp.where(first, pos, 0))
+        end = jax.lax.cummin(jnp.where(last, pos, n - 1), reverse=True)
+        span = v[end] - v[start]
+        nxt = v[jnp.minimum(pos + 1, n - 1)]
+        prv = v[jnp.maximum(pos - 1, 0)]
+        interior = jnp.where(span > 0, divide(nxt - prv, jnp.where(span > 0, span, 1.0)), 0.0)
+        d_sorted = jnp.where(first | last, jnp.inf, interior)
+        return jnp.zeros((n,), g.dtype).at[order].set(d_sorted)
+
+    dist = ordered_sum(jax.vmap(per_objective, in_axes=1, out_axes=0)(g), axis=0)  # (n,)
+    return jnp.where(include, dist, 0.0)

@@ -1,0 +1,90 @@
+"""The algorithms, one module each, and their registry (docs/method.md §4, §8).
+
+``get(name_or_value)`` returns an :class:`Algorithm`; an unknown name is a ``ConfigError`` that
+lists the registered ones. A user's own algorithm is an ``Algorithm`` value passed as
+``Config(algorithm=...)``; nothing needs registering.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+from typing import Tuple, Union
+
+import jax
+import jax.numpy as jnp
+
+from mppn_jax.algorithms import cnsga2, mpnds, mppn, nsga2, optmpnds, optmpnds2
+from mppn_jax.algorithms.base import (
+    Algorithm,
+    RankInputs,
+    accept_all,
+    epsilon_accepts,
+    keep_epsilon,
+    mp_front,
+    negotiate_epsilon,
+    summed_ranks,
+)
+from mppn_jax.errors import ConfigError
+
+__all__ = [
+    "Algorithm", "RankInputs", "REGISTRY", "get", "names", "name_of", "check_ranking",
+    "accept_all", "epsilon_accepts", "keep_epsilon", "negotiate_epsilon", "mp_front", "summed_ranks",
+]
+
+REGISTRY = MappingProxyType({
+    m.ALGORITHM.name: m.ALGORITHM for m in (mppn, mpnds, nsga2, cnsga2, optmpnds, optmpnds2)
+})
+
+
+def names() -> Tuple[str, ...]:
+    """The registered algorithm names, sorted."""
+    return tuple(sorted(REGISTRY))
+
+
+def get(algorithm: Union[str, Algorithm]) -> Algorithm:
+    """The algorithm a config names, or the user's own value.
+
+    Raises:
+        ConfigError: an unknown name, or a value that is not an ``Algorithm`` of callables.
+    """
+    if isinstance(algorithm, Algorithm):
+        if not isinstance(algorithm.name, str) or not algorithm.name:
+            raise ConfigError(f"config.algorithm: got an Algorithm named {algorithm.name!r}; allowed: a non-empty name")
+        bad = [f for f in Algorithm._fields[1:] if not callable(getattr(algorithm, f))]
+        if bad:
+            raise ConfigError(f"config.algorithm: {algorithm.name!r} has non-callable field(s) {bad}; "
+                              "allowed: functions (see mppn_jax.algorithms.base)")
+        return algorithm
+    if isinstance(algorithm, str) and algorithm in REGISTRY:
+        return REGISTRY[algorithm]
+    raise ConfigError(f"config.algorithm: got {algorithm!r}; allowed: {' | '.join(names())} "
+                      "or an mppn_jax.algorithms.Algorithm value")
+
+
+def name_of(algorithm: Union[str, Algorithm]) -> str:
+    """What results and checkpoints call ``algorithm``."""
+    return algorithm.name if isinstance(algorithm, Algorithm) else algorithm
+
+
+def check_ranking(algorithm: Algorithm, num_candidates: int, partition: Tuple[Tuple[int, ...], ...]) -> None:
+    """Trace the algorithm's functions on the step's shapes (nothing compiles) and check what
+    they return, so a wrong user function fails with one line before the run compiles.
+
+    Raises:
+        ConfigError: ``rank`` does not return ``(n,)`` integers or ``accepts`` not ``(n, K)`` bools.
+    """
+    n, k = num_candidates, len(partition)
+    m = 1 + max(i for party in partition for i in party)
+    f32 = jax.ShapeDtypeStruct((n, m), jnp.float32)
+    valid = jax.ShapeDtypeStruct((n,), jnp.bool_)
+    accept = jax.ShapeDtypeStruct((n, k), jnp.bool_)
+    inputs = RankInputs(f32, valid, jax.ShapeDtypeStruct((n, k), jnp.int32), accept,
+                        jax.ShapeDtypeStruct((n,), jnp.float32), ())
+    what = f"config.algorithm: {algorithm.name!r}"
+    out = jax.eval_shape(algorithm.accepts, accept, valid)
+    if getattr(out, "shape", None) != (n, k) or out.dtype != jnp.bool_:
+        raise ConfigError(f"{what}: accepts returned {out}; allowed: a ({n}, {k}) bool array")
+    # The partition is static in the step: closed over, not traced.
+    out = jax.eval_shape(lambda x: algorithm.rank(x._replace(partition=tuple(partition))), inputs)
+    if getattr(out, "shape", None) != (n,) or not jnp.issubdtype(out.dtype, jnp.integer):
+        raise ConfigError(f"{what}: rank returned {out}; allowed: a ({n},) integer array (lower = better)")
