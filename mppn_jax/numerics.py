@@ -1,12 +1,17 @@
-"""Arithmetic that rounds the same whatever the device count (same config + seed ⇒ same results
-on one device or several; issue 14).
+"""Arithmetic that rounds the same whatever the device count and the loop around the step (same
+config + seed ⇒ same results on one device or several, per generation or in chunks; issues 14
+and 15).
 
-Two XLA habits make one compile of the generation step round differently from another of the
+Three XLA habits make one compile of the generation step round differently from another of the
 same maths, and a one-device and a two-device compile differ in their fusions:
 
 * ``jnp.sum`` leaves the summation order to the reduction emitter, which picks it per fusion;
 * a division by a value XLA can see is a broadcast (``x / (high - low)``) is rewritten into a
-  product with its reciprocal in some fusions and not in others (1 ulp apart).
+  product with its reciprocal in some fusions and not in others (1 ulp apart);
+* LLVM contracts a product and the addition reading it into an FMA where XLA fused the two,
+  and XLA may fuse a copy of a sum into each of its readers: two readers, two roundings (the
+  step compiled inside the host loop's while loop did so; ``ordered_sum`` returns its sum
+  behind an optimisation barrier).
 
 Measured on the demo (MP-CargoRobot, N = 64): identical populations, party HVs 6e-8 apart at
 generation 3 on one and two devices, after which the negotiation, and the runs, parted. Every
@@ -40,7 +45,10 @@ def ordered_sum(x: jax.Array, axis: int = 0) -> jax.Array:
         head = x[:half] + x[half : 2 * half]  # (half, ...)
         x = jnp.concatenate([head, x[2 * half :]]) if n % 2 else head
         n = x.shape[0]
-    return x[0]
+    # Computed once, read by all: XLA may otherwise fuse a copy of the sum (and the products
+    # it adds) into each reader, and LLVM contracts a product and the addition that reads it
+    # into an FMA only where both sit in one fusion, so two readers could see two roundings.
+    return jax.lax.optimization_barrier(x[0])
 
 
 def divide(x: jax.Array, d: jax.Array) -> jax.Array:
