@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mppn_jax import Config, evolve  # noqa: E402
 from mppn_jax.checkpoint import atomic_savez, atomic_write_json  # noqa: E402
-from mppn_jax.evolve import versions  # noqa: E402
+from mppn_jax.runfiles import versions  # noqa: E402
 
 # Budget presets: population N, generations G, horizon T (None = the env's own, e.g. FTN depth).
 PRESETS = {
@@ -82,7 +82,8 @@ def cell_config(env_name, algorithm, seed, preset, backend, epsilon_init, settin
         budget["horizon"] = None  # their episodes have a natural length
     # A setting may override the budget too (e.g. more episodes per member, fewer generations).
     fields = {**budget, **SETTINGS[setting]}
-    return Config(env=env, env_options=options, algorithm=algorithm, seed=seed, progress=False,
+    # count_flops: the report's FLOPs table (Table 6) reads each cell's flops_per_run.
+    return Config(env=env, env_options=options, algorithm=algorithm, seed=seed, progress=False, count_flops=True,
                   epsilon_init=tuple(epsilon_init) if epsilon_init else 0.5, **fields)
 
 

@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from mppn_jax import Config, evolve
-from mppn_jax.evolve import versions
+from mppn_jax.runfiles import versions
 
 
 def main(argv=None):

@@ -38,7 +38,7 @@ def measure_low(env_name: str, horizon: int, members: int) -> dict:
     import jax.numpy as jnp
 
     from mppn_jax import Config
-    from mppn_jax.evolve import build_problem
+    from mppn_jax.build import build_problem
 
     values = {}
     for policy in ("mlp", "linear"):
@@ -96,7 +96,7 @@ def main(argv=None):
     ap.add_argument("--low-from", metavar="JSON", help="reuse the low measurements of an earlier run's JSON")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
-    from mppn_jax.evolve import versions
+    from mppn_jax.runfiles import versions
 
     earlier = json.load(open(args.low_from))["tables"] if args.low_from else {}
     tables = {}

@@ -51,7 +51,7 @@ def reevaluate(cell, k: int) -> dict:
     import jax.numpy as jnp
 
     from mppn_jax import Config
-    from mppn_jax.evolve import build_problem
+    from mppn_jax.build import build_problem
     from mppn_jax.obs_norm import Normaliser
 
     data = np.load(cell["_npz"], allow_pickle=False)
@@ -156,7 +156,7 @@ def main(argv=None):
     ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args(argv)
     cells_dir = os.path.join(args.cells, "cells") if os.path.isdir(os.path.join(args.cells, "cells")) else args.cells
-    from mppn_jax.evolve import versions
+    from mppn_jax.runfiles import versions
 
     rows = [summarise(c, args.reeval) for c in load(cells_dir, args.algorithms, args.settings, args.envs)]
     doc = {"benchmark": "quality", "cells": os.path.abspath(cells_dir), "targets": targets(rows), "runs": rows,

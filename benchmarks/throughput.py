@@ -46,7 +46,8 @@ import numpy as np
 import envs
 from mppn_jax.config import Config
 from mppn_jax.knobs import resolve
-from mppn_jax.evolve import compiler_options, jitted_engine, replicated_sharding, uses_devices, versions
+from mppn_jax.compile import DEFAULT_CACHE, compiler_options, replicated_sharding, uses_devices
+from mppn_jax.runfiles import versions
 from mppn_jax.rollout import env_problem
 
 
@@ -102,7 +103,8 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
     problem = env_problem(env, horizon=horizon)
     config = Config(env=name, env_options=options, population_size=p, horizon=horizon, generations=1, progress=False)
     static, knobs, eps = resolve(config, problem)
-    _, init, step_fn, _ = jitted_engine(static, problem)
+    fns = DEFAULT_CACHE.jitted(static, problem)
+    init, step_fn = fns.init, fns.step
     opts = compiler_options()
     args = (jax.random.PRNGKey(0), knobs, eps)
     state = init.lower(*args).compile(compiler_options=opts)(*args)

@@ -5,7 +5,9 @@ reading of it is ``SPEC.md``). Entry point: ``evolve(Config(...))``.
 """
 
 from mppn_jax.config import Config, ConfigError
-from mppn_jax.evolve import Result, build_problem, evolve
+from mppn_jax.build import build_problem
+from mppn_jax.evolve import evolve
+from mppn_jax.result import Result
 from mppn_jax.problems import Problem, dtlz2, function_problem, zdt1
 
 __all__ = [

@@ -84,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help="allow --out to name a folder that already holds a run")
     run.add_argument("--checkpoint-every", type=int, help="checkpoint every k generations (0 = end only)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--count-flops", action="store_true",
+                     help="count the generation step's FLOPs into results.json (compiles the step once more)")
     run.add_argument("--out", metavar="DIR", help="output folder (required unless --resume)")
     return parser
 
@@ -127,6 +129,8 @@ def config_from_args(args):
         fields["obs_norm"] = args.obs_norm == "on"
     if args.no_progress:
         fields["progress"] = False
+    if args.count_flops:
+        fields["count_flops"] = True
     return Config.from_dict(fields)
 
 
@@ -176,6 +180,9 @@ def summary(result) -> str:
         )
     t = result.timing
     lines.append(f"compile {t['compile_s']:.1f} s  run {t['run_s']:.1f} s  ({(t['gens_per_s'] or 0):.2f} gen/s)")
+    if result.flops["per_generation"] is not None:
+        lines.append(f"FLOPs {result.flops['per_generation']:.4g} per generation, {result.flops['run']:.4g} per run "
+                     f"(counted in {t['flops_compile_s']:.1f} s)")
     return "\n".join(lines)
 
 

@@ -1,8 +1,8 @@
-"""Front-quality metrics: hypervolume, sparsity, MPHV / MPSP, adjusted Jain index, FLOPs.
+"""Front-quality metrics: hypervolume, sparsity, MPHV / MPSP, adjusted Jain index.
 
 Paper: §5.1 eq. 9-10 (hypervolume of a party front ``L_k`` above the party's reference point),
 eq. 11 (MPHV), eq. 12 (sparsity SP), eq. 13 (MPSP); App. D.4 eq. 38-40 (scale-adjusted Jain
-fairness index, here generalised to K parties); App. D.7 (compute cost as FLOPs, Table 6).
+fairness index, here generalised to K parties). Compute cost as FLOPs (App. D.7) is ``mppn_jax.flops``.
 SPEC §7 is the binding reading.
 
 Conventions (SPEC §1): every objective is **maximised** and metrics work on normalised
@@ -14,13 +14,11 @@ plus an ``(n,)`` bool mask, so they jit once per shape and run inside the genera
 Rows that are masked out **or contain a non-finite value** (NaN / ±inf) are ignored; ``jnp.where``
 is applied before any arithmetic, so NaN in an ignored row never reaches the result. The
 engine is expected to mask invalid rows itself; the non-finite guard is a second line of defence.
-Only :func:`raw_hv_scale`, :func:`compiled_flops`, :func:`while_trip_counts`,
-:func:`flops_with_trip_count` and :func:`run_flops` are host (numpy / Python) helpers.
+Only :func:`raw_hv_scale` is a host (numpy) helper.
 """
 
 from __future__ import annotations
 
-import re
 from typing import Any, Sequence
 
 import jax
@@ -39,10 +37,6 @@ __all__ = [
     "weights_from_eps",
     "adjusted_jain",
     "raw_hv_scale",
-    "compiled_flops",
-    "while_trip_counts",
-    "flops_with_trip_count",
-    "run_flops",
 ]
 
 
@@ -311,7 +305,7 @@ def adjusted_jain(hvs: jax.Array, alpha: float | jax.Array) -> jax.Array:
 
 
 # --------------------------------------------------------------------------------------------
-# host helpers: raw-unit HV scale and compute cost (App. D.7)
+# host helper: raw-unit HV scale
 # --------------------------------------------------------------------------------------------
 
 
@@ -332,77 +326,3 @@ def raw_hv_scale(
     """
     span = np.asarray(high, np.float64) - np.asarray(low, np.float64)  # (M,)
     return np.array([np.prod(span[list(party)]) for party in partition], np.float64)
-
-
-def compiled_flops(compiled: Any) -> float | None:
-    """FLOPs that XLA's cost analysis reports for a compiled (or lowered) computation.
-
-    Accepts ``jax.jit(f).lower(*args).compile()`` (or ``.lower(*args)``). ``cost_analysis()``
-    returns a dict in recent JAX and a list of per-module dicts in older releases; both forms
-    are handled (list entries are summed). Returns ``None`` when the backend reports no
-    ``"flops"`` entry or cost analysis is unavailable.
-
-    Loop finding (measured on JAX 0.10.2, CPU backend): XLA counts a ``while`` body **once**,
-    whatever its trip count. ``jit`` of ``lax.scan(body, x, None, length=T)`` with a 64x64
-    mat-vec body reports 65 538 FLOPs for T = 10 and T = 100 alike (the body alone: 65 536; an
-    unrolled T = 10 scan: 655 360), and ``fori_loop`` behaves the same. XLA does annotate the
-    loop with ``known_trip_count`` in the compiled HLO (see :func:`while_trip_counts`), but the
-    FLOP total ignores it. Since the generation step's rollout is a ``lax.scan`` over ``T``
-    environment steps, correct its count with :func:`flops_with_trip_count`, giving it the
-    FLOPs of the compiled scan body (one env step + policy forward, jitted on its own).
-    A scan of length 1 is inlined and already counted once, consistent with that formula.
-
-    Args:
-        compiled: object with a ``cost_analysis()`` method.
-
-    Returns:
-        Total FLOPs as a float, or ``None``.
-    """
-    try:
-        cost = compiled.cost_analysis()
-    except Exception:  # noqa: BLE001 - some backends raise instead of returning None
-        return None
-    if cost is None:
-        return None
-    entries = [cost] if isinstance(cost, dict) else list(cost)
-    flops = [float(e["flops"]) for e in entries if isinstance(e, dict) and "flops" in e]
-    return float(sum(flops)) if flops else None
-
-
-def while_trip_counts(compiled: Any) -> list[int]:
-    """Trip counts XLA inferred for the ``while`` loops of a compiled computation.
-
-    Parses ``"known_trip_count":{"n":"T"}`` from ``compiled.as_text()``, in HLO order (loops
-    whose trip count is unknown are absent). Useful to check which loops
-    :func:`flops_with_trip_count` must correct. Host helper.
-
-    Args:
-        compiled: a ``jax.stages.Compiled``.
-
-    Returns:
-        List of trip counts.
-    """
-    text = compiled.as_text()
-    return [int(t) for t in re.findall(r'"known_trip_count":\{"n":"(\d+)"\}', text)]
-
-
-def flops_with_trip_count(total_flops: float, body_flops: float, trip_count: int) -> float:
-    """Correct a cost-analysis total in which one loop body was counted once.
-
-    ``total + (trip_count - 1) * body_flops``. For nested loops apply it inside-out (first
-    correct the inner loop within the body's count, then the outer loop).
-
-    Args:
-        total_flops: :func:`compiled_flops` of the whole computation.
-        body_flops: :func:`compiled_flops` of the loop body compiled on its own.
-        trip_count: number of iterations the loop really runs.
-
-    Returns:
-        Corrected FLOPs.
-    """
-    return float(total_flops) + (int(trip_count) - 1) * float(body_flops)
-
-
-def run_flops(flops_per_generation: float, num_generations: int) -> float:
-    """Whole-run FLOPs (Table 6): per-generation FLOPs x number of generations."""
-    return float(flops_per_generation) * int(num_generations)

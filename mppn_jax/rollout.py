@@ -147,7 +147,7 @@ def env_problem(
         return init_scale * jax.vmap(pol.init)(jax.random.split(key, n))
 
     def uncounted_flops(p: int) -> float:
-        from mppn_jax.metrics import compiled_flops
+        from mppn_jax.flops import compiled_flops
 
         def one_step(theta, state):
             return env.step(state, pol.apply(theta, state.obs))

@@ -16,7 +16,7 @@ from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 from mppn_jax import Config, evolve, selection
 from mppn_jax.config import ConfigError
 from mppn_jax.knobs import resolve
-from mppn_jax.evolve import _cached_problem, jitted_engine
+from mppn_jax.compile import DEFAULT_CACHE
 from mppn_jax.selection import RankInputs
 
 
@@ -96,7 +96,7 @@ def test_every_ranking_is_selectable_and_runs():
 
 def test_thresholds_resolve_to_normalised_units_and_validate():
     cfg = Config(env="mp_cargorobot", algorithm="cnsga2")
-    problem = _cached_problem(cfg)
+    problem = DEFAULT_CACHE.problem(cfg)
     _, knobs, _ = resolve(cfg, problem)
     safety = [i for p in problem.partition[1:] for i in p]
     np.testing.assert_allclose(np.asarray(knobs.tables.thresholds)[safety], 0.5)
@@ -115,10 +115,10 @@ def test_hard_constraints_keep_violators_out_of_the_front():
     """Every generation: when a member meets every safety threshold, no member of the
     front violates one."""
     base = Config(env="mp_cargorobot", population_size=16, generations=1, hard_constraints=True, progress=False)
-    problem = _cached_problem(base)
+    problem = DEFAULT_CACHE.problem(base)
     safety = [i for p in problem.partition[1:] for i in p]
     static, knobs, eps = resolve(base, problem)
-    _, init, step, front = jitted_engine(static, problem)
+    _, init, step, front, _ = DEFAULT_CACHE.jitted(static, problem)
     state = init(jax.random.PRNGKey(0), knobs, eps)
     # Thresholds at the initial population's medians, so both kinds of member occur. Knobs
     # are leaves: the same compiled step runs with them.
@@ -161,9 +161,9 @@ def test_hard_constraints_front_falls_back_to_feasible_members_only():
     at the ideal violates): the front is the feasible member alone, not the MP-front of all."""
     cfg = Config(env="mp_cargorobot", population_size=4, generations=1, hard_constraints=True,
                  epsilon_init=0.05, progress=False)
-    problem = _cached_problem(cfg)
+    problem = DEFAULT_CACHE.problem(cfg)
     static, knobs, eps = resolve(cfg, problem)
-    _, init, _, front = jitted_engine(static, problem)
+    _, init, _, front, _ = DEFAULT_CACHE.jitted(static, problem)
     state = init(jax.random.PRNGKey(0), knobs, eps)
     lo, hi = np.asarray(problem.low), np.asarray(problem.high)
     g = np.array([[0.2, 0.2, 0.9, 0.9], [0.9, 0.9, 0.1, 0.1], [0.9, 0.9, 0.1, 0.1], [0.9, 0.9, 0.1, 0.1]])

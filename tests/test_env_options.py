@@ -13,7 +13,8 @@ import pytest
 import envs
 from mppn_jax.cli import main
 from mppn_jax.config import Config, ConfigError
-from mppn_jax.evolve import build_problem
+from mppn_jax.build import build_problem
+from mppn_jax.compile import CompileCache
 
 ev = importlib.import_module("mppn_jax.evolve")  # the module; ``mppn_jax.evolve`` is also the function
 
@@ -25,7 +26,7 @@ def no_compile(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("compiled before validating the env options")
 
-    monkeypatch.setattr(ev, "jitted_engine", refuse)
+    monkeypatch.setattr(CompileCache, "jitted", refuse)
 
 
 def _error(config: Config) -> str:

@@ -217,14 +217,12 @@ def test_invalid_field_rejected_with_its_name(field, value):
     ],
 )
 def test_problem_dependent_errors_before_compilation(monkeypatch, changes, field):
-    import importlib
-
-    ev = importlib.import_module("mppn_jax.evolve")
+    from mppn_jax.compile import CompileCache
 
     def no_compile(*a, **k):
         raise AssertionError("compiled before validating")
 
-    monkeypatch.setattr(ev, "jitted_engine", no_compile)
+    monkeypatch.setattr(CompileCache, "jitted", no_compile)
     with pytest.raises(ConfigError, match=field):
         evolve(Config(progress=False, **changes))
 
@@ -289,7 +287,7 @@ def test_cli_help_lists_every_option(capsys):
 def test_true_front_mphv_matches_moocore(depth):
     import moocore
 
-    from mppn_jax.evolve import true_front_metrics
+    from mppn_jax.result import true_front_metrics
     from mppn_jax.rollout import env_problem
 
     env = envs.make("mp_ftn", depth=depth)
@@ -331,7 +329,7 @@ def test_step_flops_grow_linearly_with_horizon():
     flops = {}
     for horizon in (4, 8, 16):
         r = evolve(Config(env="mp_cargorobot", population_size=4, generations=1, horizon=horizon,
-                          hidden_sizes=(8,), archive_size=8, progress=False))
+                          hidden_sizes=(8,), archive_size=8, progress=False, count_flops=True))
         flops[horizon] = r.flops["per_generation"]
     d1, d2 = flops[8] - flops[4], flops[16] - flops[8]
     assert d1 > 0

@@ -81,7 +81,7 @@ def test_a_second_signal_aborts_at_once(tmp_path):
     # wait until the first one is handled (its one line), then send the second while the
     # results are being written (the front's compile and the plots take seconds)
     line = ""
-    while "stopping after this generation" not in line:
+    while "stopping at the next chunk boundary" not in line:
         line = proc.stderr.readline()
         assert line or proc.poll() is None, "exited before the first signal was reported"
     proc.send_signal(signal.SIGINT)

@@ -1,4 +1,4 @@
-"""Tests for mppn_jax.metrics (SPEC §7; paper §5.1 eq. 9-13, App. D.4 eq. 38-40, D.7).
+"""Tests for mppn_jax.metrics (SPEC §7; paper §5.1 eq. 9-13, App. D.4 eq. 38-40).
 
 Expected values come from independent libraries (moocore, pymoo) or are computed by hand in
 the comments; nothing is compared against a stored output of the code under test.
@@ -253,57 +253,3 @@ def test_mphv_mpsp_helpers():
 )
 def test_adjusted_jain(hvs, alpha, want):
     assert float(jain_jit(jnp.asarray(hvs, jnp.float32), alpha)) == pytest.approx(want, abs=1e-6)
-
-
-# ------------------------------------------------------------------------------------------
-# FLOPs (App. D.7)
-# ------------------------------------------------------------------------------------------
-
-X = jnp.ones((8, 64), jnp.float32)
-W = jnp.ones((64, 64), jnp.float32)
-MATMUL_FLOPS = 2 * 8 * 64 * 64  # multiply-add per output element
-
-
-def _step(c, _):
-    return c @ W, None
-
-
-def _scan(T, unroll=1):
-    return lambda x: jax.lax.scan(_step, x, None, length=T, unroll=unroll)[0]
-
-
-def test_compiled_flops_matmul():
-    compiled = jax.jit(lambda x, w: x @ w).lower(X, W).compile()
-    assert metrics.compiled_flops(compiled) == pytest.approx(MATMUL_FLOPS)
-
-
-def test_compiled_flops_forms():
-    class Fake:
-        def __init__(self, cost):
-            self.cost = cost
-
-        def cost_analysis(self):
-            return self.cost
-
-    assert metrics.compiled_flops(Fake({"flops": 3.0})) == 3.0
-    assert metrics.compiled_flops(Fake([{"flops": 3.0}, {"flops": 4.0}])) == 7.0
-    assert metrics.compiled_flops(Fake(None)) is None
-    assert metrics.compiled_flops(Fake([{"bytes accessed": 1.0}])) is None
-
-
-def test_scan_body_counted_once_and_trip_count_correction():
-    T = 10
-    rolled = jax.jit(_scan(T)).lower(X).compile()
-    rolled_100 = jax.jit(_scan(100)).lower(X).compile()
-    unrolled = jax.jit(_scan(T, unroll=True)).lower(X).compile()
-    body = jax.jit(lambda x: _step(x, None)[0]).lower(X).compile()
-    f_rolled = metrics.compiled_flops(rolled)
-    f_body = metrics.compiled_flops(body)
-    # The finding documented in compiled_flops: trip count does not scale the count.
-    assert metrics.compiled_flops(rolled_100) == pytest.approx(f_rolled)
-    assert f_rolled < 2 * MATMUL_FLOPS
-    assert metrics.compiled_flops(unrolled) == pytest.approx(T * MATMUL_FLOPS)
-    assert metrics.while_trip_counts(rolled) == [T]
-    corrected = metrics.flops_with_trip_count(f_rolled, f_body, T)
-    assert corrected == pytest.approx(T * MATMUL_FLOPS, rel=1e-3)  # + loop-counter ops
-    assert metrics.run_flops(corrected, 50) == pytest.approx(50 * corrected)

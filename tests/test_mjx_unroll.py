@@ -16,7 +16,7 @@ from mujoco import mjx
 
 import envs
 from envs.mjx_unroll import unroll_small_ops
-from mppn_jax.evolve import compiler_options
+from mppn_jax.compile import compiler_options
 
 
 def _primitives(fn, *args):

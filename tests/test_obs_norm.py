@@ -17,7 +17,7 @@ from jax.flatten_util import ravel_pytree
 import envs
 from mppn_jax import Config, ConfigError, evolve, obs_norm, zdt1
 from mppn_jax.knobs import resolve
-from mppn_jax.evolve import _cached_problem, jitted_engine
+from mppn_jax.compile import DEFAULT_CACHE, CompileCache
 from mppn_jax.policy import make_policy
 
 PAPER = dict(policy="mlp", obs_norm=False, variation="de", F=0.5, CR=0.9)
@@ -57,9 +57,9 @@ def test_welford_and_chan_merge_match_numpy():
 def cargo():
     config = Config(env="mp_cargorobot", population_size=4, generations=2, horizon=6, hidden_sizes=(8,),
                     archive_size=8, obs_norm=True, progress=False, seed=2)
-    problem = _cached_problem(config)
+    problem = DEFAULT_CACHE.problem(config)
     static, knobs, eps = resolve(config, problem)
-    _, init, step, _ = jitted_engine(static, problem)
+    _, init, step, _, _ = DEFAULT_CACHE.jitted(static, problem)
     return config, problem, knobs, eps, init, step
 
 
@@ -177,9 +177,6 @@ def test_policy_and_obs_norm_fields_are_validated_before_compiling(monkeypatch):
     for field, value in (("policy", "cnn"), ("obs_norm", "yes")):
         with pytest.raises(ConfigError, match=rf"config\.{field}: got .*allowed"):
             Config(**{field: value})
-    import importlib
-
-    ev = importlib.import_module("mppn_jax.evolve")
-    monkeypatch.setattr(ev, "jitted_engine", lambda *a, **k: (_ for _ in ()).throw(AssertionError("compiled")))
+    monkeypatch.setattr(CompileCache, "jitted", lambda *a, **k: (_ for _ in ()).throw(AssertionError("compiled")))
     with pytest.raises(ConfigError, match="config.obs_norm: got True; allowed: false for 'zdt1'"):
         evolve(Config(env="zdt1", obs_norm=True, progress=False), problem=zdt1())

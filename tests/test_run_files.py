@@ -19,6 +19,7 @@ from mppn_jax import cli
 import importlib
 
 evolve_mod = importlib.import_module("mppn_jax.evolve")  # the module (mppn_jax.evolve is also the function)
+from mppn_jax.compile import CompileCache
 from mppn_jax.config import Config, ConfigError
 
 BASE = ["run", "--env", "zdt1", "--population-size", "8", "--no-progress"]
@@ -37,7 +38,7 @@ def no_compile(monkeypatch):
     def tripwire(*args, **kwargs):
         raise AssertionError("compiled before the file error was reported")
 
-    monkeypatch.setattr(evolve_mod, "_compiled", tripwire)
+    monkeypatch.setattr(CompileCache, "_compile", tripwire)
 
 
 @pytest.fixture(scope="module")

@@ -71,7 +71,7 @@ def test_the_sampled_front_alone_is_low_by_the_staircase():
 
 
 def test_evolve_true_front_metrics_use_the_exact_hv():
-    from mppn_jax.evolve import true_front_metrics
+    from mppn_jax.result import true_front_metrics
 
     problem = zdt1(num_params=5)
     got = true_front_metrics(problem, np.array([1.0]))
