@@ -1,7 +1,7 @@
 """The paper's experiments as one resumable grid: algorithms × envs × seeds × budget preset.
 
 ``run`` evaluates every cell with the same DE, the same evaluation and the same budget (only
-the ranking differs, SPEC §8) and writes ``OUT/cells/<env>__<algorithm>__s<seed>.json``
+the ranking differs, docs/method.md §8) and writes ``OUT/cells/<env>__<algorithm>__s<seed>.json``
 atomically; finished cells are skipped, so an interrupted grid resumes where it stopped.
 ``report`` reads those files and writes, into ``OUT/report/``: ``cells.csv`` (one row per cell),
 ``report.md`` (Table-1-style MPHV / MPSP mean ± std, Table-2-style FTN fractions of the
@@ -190,7 +190,7 @@ def rescore(cell) -> None:
     """Score the cell's final population again under the env's current normalisation table.
 
     The scored set is recomputed from the stored objectives (unique valid MP-non-dominated
-    members, SPEC §6); the consensus keeps the members the run negotiated. When the table has
+    members, docs/method.md §6); the consensus keeps the members the run negotiated. When the table has
     not changed since the run, this reproduces the run's own numbers."""
     import jax.numpy as jnp
 
@@ -351,7 +351,7 @@ def cmd_report(args) -> None:
     changed = sorted({c["env"] for c in cells if c.get("table_changed")})
     md = [f"# Experiment report: `{args.out}`", "",
           f"Presets {presets}; seeds {seeds}; {len(cells)} cells. Headline MPHV / MPSP score `front`, the unique "
-          "valid MP-non-dominated members of the final population (SPEC §6–§7, revision 2), weights 1 − ε_init; "
+          "valid MP-non-dominated members of the final population (docs/method.md §6–§7), weights 1 − ε_init; "
           "the consensus (front members every party accepts at the final ε) is reported beside it. "
           + (f"Re-scored under the current normalisation tables: {changed}." if changed else ""), ""]
 

@@ -12,7 +12,6 @@ then mean ± std per (algorithm, depth). Prints JSON. (The paper-budget grid of
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -73,11 +72,9 @@ def main(argv=None):
         "summary": summary,
         "runs": runs,
     }
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text)
+    from mppn_jax.checkpoint import emit_json
+
+    emit_json(doc, args.out)
 
 
 if __name__ == "__main__":

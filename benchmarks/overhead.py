@@ -20,7 +20,6 @@ Usage: ``python benchmarks/overhead.py [--generations 2000] [--repeats 5] [--out
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
@@ -139,11 +138,9 @@ def main(argv=None) -> None:
     if not args.skip_cargorobot:
         cargo = Config(env="mp_cargorobot", population_size=64, generations=300, progress=False, checkpoint_every=0)
         doc["mp_cargorobot"] = compare(cargo, repeats=1, old_repeats=1, with_scan=False)
-    text = json.dumps(doc, indent=1)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text + "\n")
+    from mppn_jax.checkpoint import emit_json
+
+    emit_json(doc, args.out)
 
 
 if __name__ == "__main__":

@@ -117,12 +117,9 @@ def main(argv=None):
     doc = {"benchmark": "pymoo_nsga2", "env": args.env, "population_size": args.population_size,
            "generations": args.generations, "horizon": args.horizon, "settings": args.settings,
            "summary": summary, "runs": runs, "versions": versions()}
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.out:
-        from mppn_jax.checkpoint import atomic_write_json
+    from mppn_jax.checkpoint import emit_json
 
-        atomic_write_json(args.out, doc)
+    emit_json(doc, args.out)
 
 
 if __name__ == "__main__":

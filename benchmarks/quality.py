@@ -161,12 +161,9 @@ def main(argv=None):
     rows = [summarise(c, args.reeval) for c in load(cells_dir, args.algorithms, args.settings, args.envs)]
     doc = {"benchmark": "quality", "cells": os.path.abspath(cells_dir), "targets": targets(rows), "runs": rows,
            "versions": versions()}
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.out:
-        from mppn_jax.checkpoint import atomic_write_json
+    from mppn_jax.checkpoint import emit_json
 
-        atomic_write_json(args.out, doc)
+    emit_json(doc, args.out)
 
 
 if __name__ == "__main__":

@@ -275,11 +275,9 @@ def main(argv=None):
                 print(json.dumps(records[-1]), flush=True)
     doc = {"benchmark": "throughput", "records": records,
            "versions": versions()}
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text)
+    from mppn_jax.checkpoint import emit_json
+
+    emit_json(doc, args.out)
 
 
 if __name__ == "__main__":

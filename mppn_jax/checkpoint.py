@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from typing import Any, Dict, Tuple
+from typing import Any, Dict, Optional, Tuple
 
 import jax
 import numpy as np
@@ -56,6 +56,14 @@ def atomic_write_bytes(path: str, write) -> None:
 
 def atomic_write_json(path: str, obj: Any) -> None:
     atomic_write_bytes(path, lambda fh: fh.write(json.dumps(obj, indent=2, allow_nan=True).encode()))
+
+
+def emit_json(doc: Any, path: Optional[str] = None) -> None:
+    """Print ``doc`` as JSON (what the benchmark scripts print) and, given a path, also write it
+    there atomically."""
+    print(json.dumps(doc, indent=2))
+    if path:
+        atomic_write_json(path, doc)
 
 
 def atomic_savez(path: str, **arrays) -> None:

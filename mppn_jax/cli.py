@@ -55,13 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend", choices=("mjx", "mujoco"),
         help="physics of the MP-MuJoCo envs: mjx (XLA; GPU/TPU) or mujoco (MuJoCo C threads; CPU)",
     )
-    run.add_argument("--algorithm", choices=algorithms.names(), help="ranking: mppn (paper), mpnds (ablation) or a baseline (SPEC §8)")
+    run.add_argument("--algorithm", choices=algorithms.names(), help="ranking: mppn (paper), mpnds (ablation) or a baseline (docs/method.md §8)")
     run.add_argument(
         "--epsilon-init", type=float, nargs="+", metavar="EPS",
-        help="initial negotiation vector, one value or one per party (e.g. 0.8 0.2; App. D.2)",
+        help="initial negotiation vector, one value or one per party (e.g. 0.8 0.2; docs/method.md §8)",
     )
     run.add_argument("--hard-constraints", action="store_true",
-                     help="mppn: safety parties as hard constraints at --constraint-thresholds (SPEC §3)")
+                     help="mppn: safety parties as hard constraints at --constraint-thresholds (docs/method.md §3)")
     run.add_argument("--constraint-thresholds", type=float, nargs="+", metavar="D",
                      help="raw-units safety thresholds (cnsga2, --hard-constraints); default: range midpoints")
     run.add_argument("--policy", choices=("mlp", "linear"), help="policy class (default: the env family's)")

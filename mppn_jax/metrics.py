@@ -3,9 +3,9 @@
 Paper: §5.1 eq. 9-10 (hypervolume of a party front ``L_k`` above the party's reference point),
 eq. 11 (MPHV), eq. 12 (sparsity SP), eq. 13 (MPSP); App. D.4 eq. 38-40 (scale-adjusted Jain
 fairness index, here generalised to K parties). Compute cost as FLOPs (App. D.7) is ``mppn_jax.flops``.
-SPEC §7 is the binding reading.
+docs/method.md §7 is the project's reading.
 
-Conventions (SPEC §1): every objective is **maximised** and metrics work on normalised
+Conventions (docs/method.md §1): every objective is **maximised** and metrics work on normalised
 objectives ``g = (f - low) / (high - low)``, so the HV reference point is the origin. Raw-unit HV
 is the normalised HV times ``prod(high - low)`` over the party's objectives (:func:`raw_hv_scale`).
 

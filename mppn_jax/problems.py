@@ -1,7 +1,7 @@
 """Problems: the seam between the evolutionary engine and what it optimises.
 
 A problem maps ``(key, params (P, D)) -> objectives (P, M)`` and carries the metadata the
-engine needs (objective names, party partition, ``low``/``high`` for normalisation, SPEC §1).
+engine needs (objective names, party partition, ``low``/``high`` for normalisation, docs/method.md §1).
 An env rollout is one problem (``mppn_jax.rollout``); plain JAX functions θ → f are others
 (``function_problem``), with ZDT1 and DTLZ2 shipped as examples with known fronts.
 """
@@ -39,7 +39,7 @@ class Problem:
             front would come out high; where this is set it is the value to divide by.
         info: free-form metadata written to results.
         evaluate_normalised: optional ``(key, params (P, D), norm) -> ((P, M), stats)``, the
-            evaluation with observation normalisation (SPEC §5; ``mppn_jax.rollout``); ``None``
+            evaluation with observation normalisation (docs/method.md §5; ``mppn_jax.rollout``); ``None``
             for problems without observations.
         observation_size: size of the policies' input (0 without observations).
     """

@@ -22,7 +22,7 @@ from mppn_jax.runfiles import versions
 
 @dataclasses.dataclass
 class Result:
-    """What a run returns (SPEC §6).
+    """What a run returns (docs/method.md §6).
 
     Attributes:
         config: the run config, with the env-family defaults filled in.

@@ -1,6 +1,6 @@
 """Policy rollouts as a problem: ``(key, params (P, D)) -> episode objectives (P, M)``.
 
-SPEC §9 / paper App. C: each objective is the episode mean of its per-step value over a fixed
+docs/method.md §9 / paper App. C: each objective is the episode mean of its per-step value over a fixed
 horizon T (``aggregation="mean"``; with termination, the mean over the steps before it), or the
 episode sum for envs that say so (MP-FTN's discounted leaf reward). Every member sees the same
 ``episodes_per_member`` reset draws (common random numbers: the keys come from the
@@ -39,7 +39,7 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         horizon: T, control steps per episode (static).
         episodes_per_member: E reset draws averaged per member (static).
         shard: split members over all local devices when there are several.
-        obs_norm: build the normalised form (SPEC §5) instead of the plain one.
+        obs_norm: build the normalised form (docs/method.md §5) instead of the plain one.
 
     Returns:
         ``evaluate(key, params (P, D)) -> (P, M)``, or with ``obs_norm``
