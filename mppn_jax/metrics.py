@@ -39,11 +39,6 @@ __all__ = [
 ]
 
 
-# --------------------------------------------------------------------------------------------
-# helpers
-# --------------------------------------------------------------------------------------------
-
-
 def _as_float(x: Any) -> jax.Array:
     """``x`` as a JAX floating array (integers/bools go to the default float dtype)."""
     x = jnp.asarray(x)
@@ -58,11 +53,6 @@ def _valid_rows(points: jax.Array, mask: jax.Array | None) -> jax.Array:
     if mask is not None:
         valid = valid & jnp.asarray(mask, dtype=bool)
     return valid
-
-
-# --------------------------------------------------------------------------------------------
-# hypervolume (eq. 9-10)
-# --------------------------------------------------------------------------------------------
 
 
 def _hv_rec(p: jax.Array, m: jax.Array) -> jax.Array:
@@ -138,11 +128,6 @@ def hypervolume(points: jax.Array, mask: jax.Array | None = None) -> jax.Array:
     return _hv_rec(p, valid)
 
 
-# --------------------------------------------------------------------------------------------
-# sparsity (eq. 12)
-# --------------------------------------------------------------------------------------------
-
-
 def sparsity(points: jax.Array, mask: jax.Array | None = None) -> jax.Array:
     """Sparsity SP (eq. 12) of the masked rows; lower is more evenly spread.
 
@@ -174,35 +159,15 @@ def sparsity(points: jax.Array, mask: jax.Array | None = None) -> jax.Array:
     return jnp.where(count >= 2, total / denom, jnp.zeros((), points.dtype))
 
 
-# --------------------------------------------------------------------------------------------
-# multi-party aggregates (eq. 11, 13) and fairness (eq. 38-40)
-# --------------------------------------------------------------------------------------------
-
-
 def mphv(hvs: jax.Array, weights: jax.Array) -> jax.Array:
-    """Multi-party hypervolume (eq. 11): ``sum_k w_k * HV(L_k)``.
-
-    Args:
-        hvs: ``(K,)`` per-party hypervolumes.
-        weights: ``(K,)`` weights, by default ``1 - eps_init``.
-
-    Returns:
-        Scalar.
-    """
+    """Multi-party hypervolume (eq. 11): ``sum_k w_k * HV(L_k)`` of ``(K,)`` HVs and weights
+    (the run's weights are ``1 - eps_init`` by default)."""
     return ordered_sum(_as_float(weights) * _as_float(hvs))
 
 
 def mpsp(sps: jax.Array, weights: jax.Array) -> jax.Array:
-    """Multi-party sparsity (eq. 13): ``sum_k w_k * SP(L_k)``.
-
-    Args:
-        sps: ``(K,)`` per-party sparsities.
-        weights: ``(K,)`` weights, by default ``1 - eps_init``.
-
-    Returns:
-        Scalar.
-    """
-    return ordered_sum(_as_float(weights) * _as_float(sps))
+    """Multi-party sparsity (eq. 13): ``sum_k w_k * SP(L_k)``, as :func:`mphv` weighs HVs."""
+    return mphv(sps, weights)
 
 
 def front_metrics(
@@ -295,11 +260,6 @@ def adjusted_jain(hvs: jax.Array, alpha: float | jax.Array) -> jax.Array:
     den = s + jnp.asarray(alpha, hvs.dtype)
     scale = jnp.where(den > 0, s / jnp.where(den > 0, den, 1), 0)
     return (j_classic * scale).astype(hvs.dtype)
-
-
-# --------------------------------------------------------------------------------------------
-# host helper: raw-unit HV scale
-# --------------------------------------------------------------------------------------------
 
 
 def raw_hv_scale(
