@@ -9,6 +9,8 @@ from mppn_jax.config import Config, ConfigError
 from mppn_jax.build import build_problem
 from mppn_jax.evolve import evolve
 from mppn_jax.result import Result
+from mppn_jax.pick import pick
+from mppn_jax.policy_file import load_policy
 from mppn_jax.problems import Problem, dtlz2, function_problem, zdt1
 
 __all__ = [
@@ -20,6 +22,8 @@ __all__ = [
     "dtlz2",
     "evolve",
     "function_problem",
+    "load_policy",
+    "pick",
     "zdt1",
 ]
 __version__ = "0.1.0"
