@@ -1,4 +1,5 @@
-"""Command line: ``python -m mppn_jax run ...`` (a stable contract; scripts rely on it).
+"""Command line: ``python -m mppn_jax run ...`` (a stable contract; scripts rely on it); ``pick`` and
+``replay`` (docs/policies.md) work on a finished run's folder.
 
 Precedence: built-in defaults < ``--config FILE`` (JSON with ``Config`` fields) < flags.
 With no ``--env`` (and none in the config file) it runs the built-in demo: ``mppn`` on
@@ -87,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--count-flops", action="store_true",
                      help="count the generation step's FLOPs into results.json (compiles the step once more)")
     run.add_argument("--out", metavar="DIR", help="output folder (required unless --resume)")
+    from mppn_jax import cli_policies
+
+    cli_policies.add_parsers(sub)
     return parser
 
 
@@ -189,6 +193,10 @@ def summary(result) -> str:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in ("pick", "replay"):
+        from mppn_jax import cli_policies
+
+        return cli_policies.main(args)
     if args.out is None and args.resume is None:
         parser.error("the following arguments are required: --out (unless --resume)")
     from mppn_jax.config import ConfigError
