@@ -19,7 +19,6 @@ from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from mppn_jax import archive as archive_lib
@@ -76,11 +75,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     member = negotiation.membership(partition, static.num_objectives)
     algorithm = static.algorithm
     vary = variation.make_variation(static.variation)
-    raw_scale = (
-        metrics.raw_hv_scale(problem.low, problem.high, partition)
-        if problem.report_raw_units
-        else np.ones((len(partition),))
-    ).astype(np.float32)
+    raw_scale = problem.hv_scale
 
     def party_hv(g, valid):
         return jnp.stack([metrics.hypervolume(sorting.party_columns(g, p), valid) for p in partition])

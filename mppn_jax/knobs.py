@@ -153,7 +153,8 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
     else:
         clip, lo, hi = False, np.zeros((1,)), np.zeros((1,))
     algorithm = algorithms.get(config.algorithm)
-    algorithms.check_ranking(algorithm, 2 * config.population_size, problem.partition)
+    if algorithms.REGISTRY.get(algorithm.name) is not algorithm:  # the registered ones are tested
+        algorithms.check_ranking(algorithm, 2 * config.population_size, problem.partition)
     static = StaticConfig(
         algorithm=algorithm,
         population_size=config.population_size,

@@ -72,6 +72,16 @@ class Problem:
     def num_parties(self) -> int:
         return len(self.partition)
 
+    @property
+    def hv_scale(self) -> np.ndarray:
+        """``(K,)`` float32 factor of each party's reported HV: Π(high − low) over its objectives
+        with ``report_raw_units`` (``metrics.raw_hv_scale``), else 1."""
+        if not self.report_raw_units:
+            return np.ones((self.num_parties,), np.float32)
+        from mppn_jax.metrics import raw_hv_scale
+
+        return raw_hv_scale(self.low, self.high, self.partition).astype(np.float32)
+
 
 def validate_partition(partition: Sequence[Sequence[int]], num_objectives: int) -> Tuple[Tuple[int, ...], ...]:
     """Check that ``partition`` splits ``range(num_objectives)`` into non-empty parties.

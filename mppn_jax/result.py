@@ -146,11 +146,7 @@ def true_front_metrics(problem: Problem, weights: np.ndarray) -> Optional[Dict[s
         return None
     f = jnp.asarray(problem.true_front, jnp.float32)
     g = (f - problem.low) / (problem.high - problem.low)
-    scale = (
-        metrics.raw_hv_scale(problem.low, problem.high, problem.partition)
-        if problem.report_raw_units
-        else np.ones((problem.num_parties,))
-    )
+    scale = problem.hv_scale
     pm = metrics.front_metrics(
         g, jnp.ones((g.shape[0],), bool), problem.partition, jnp.asarray(weights, jnp.float32),
         raw_scale=jnp.asarray(scale, jnp.float32),
@@ -202,14 +198,9 @@ def build_result(config: Config, problem: Problem, static, knobs, front_fn, stat
             float(final["consensus_mphv"]) / true["mphv"] if true["mphv"] > 0 else None
         )
         a_g = (np.asarray(st.archive.fitness)[arch_valid] - problem.low) / (problem.high - problem.low)
-        scale = (
-            metrics.raw_hv_scale(problem.low, problem.high, problem.partition)
-            if problem.report_raw_units
-            else np.ones((problem.num_parties,))
-        )
         am = metrics.front_metrics(
             jnp.asarray(a_g, jnp.float32), None, problem.partition, knobs.params.weights,
-            raw_scale=jnp.asarray(scale, jnp.float32),
+            raw_scale=jnp.asarray(problem.hv_scale),
         )
         final["archive_mphv"] = float(am["mphv"])
         final["archive_mphv_fraction_of_true"] = float(am["mphv"]) / true["mphv"] if true["mphv"] > 0 else None
