@@ -90,5 +90,5 @@ class HalfCheetah(MujocoEnv):
 
 
 def make(**options) -> HalfCheetah:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_options``, ``backend`` (``auto`` | ``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return HalfCheetah(**options)

@@ -117,5 +117,5 @@ class Hopper(MujocoEnv):
 
 
 def make(**options) -> Hopper:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_options``, ``backend`` (``auto`` | ``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Hopper(**options)

@@ -130,5 +130,5 @@ class Humanoid(MujocoEnv):
 
 
 def make(**options) -> Humanoid:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_options``, ``backend`` (``auto`` | ``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Humanoid(**options)

@@ -15,32 +15,62 @@ Solver settings: ``solver_options`` (per env, chosen for throughput on CPU) over
 is range-checked before the model loads (``solver_option_values``; enums by name or value, only
 those MJX supports).
 
-Backends: ``backend="mjx"`` (default; XLA physics, the choice on GPU/TPU) or ``"mujoco"`` (MuJoCo
-C's batched simulation on ``nthread`` threads, called from XLA through an FFI handler,
-``envs.mujoco_native``; the choice on CPU). Only the physics differs; observations and terms are
-the same code.
+Backends: ``backend="auto"`` (default: ``"mujoco"`` when JAX's default backend is the CPU,
+``"mjx"`` on GPU/TPU), ``"mjx"`` (XLA physics) or ``"mujoco"`` (MuJoCo C's batched simulation
+on ``nthread`` threads, called from XLA through an FFI handler, ``envs.mujoco_native``). Only
+the physics differs; observations and terms are the same code.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.util
+import io
 import math
 import numbers
 import operator
 import os
-from typing import Any, Dict, NamedTuple, Optional
+import re
+import sys
+from typing import Any, Dict, NamedTuple, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+
+def _import_mjx():
+    """``mujoco.mjx``, without the two lines its import prints when the optional NVIDIA Warp
+    backend is not installed ("Failed to import warp: ..."): mppn-jax never uses Warp, and
+    the lines otherwise open every run's output. Anything else it prints is passed on."""
+    if "mujoco.mjx" in sys.modules:
+        return sys.modules["mujoco.mjx"]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        from mujoco import mjx
+    for line in buf.getvalue().splitlines():
+        if not re.match(r"Failed to import (mujoco_)?warp\b", line):
+            print(line)
+    return mjx
+
+
+mjx = _import_mjx()
 
 from envs.base import Env, State, bad_option, option_error
 from envs.mjx_unroll import unroll_small_ops
 
-BACKENDS = ("mjx", "mujoco")
+BACKENDS = ("auto", "mjx", "mujoco")
+
+
+def resolve_backend(backend: str) -> str:
+    """``"auto"``: MuJoCo C on a CPU (8-10x MJX's throughput there), MJX on an accelerator;
+    ``"mjx"`` and ``"mujoco"`` as given. Asks JAX for its default backend, which initialises it:
+    called when an env is built, after ``mppn_jax`` has chosen the CPU device count."""
+    if backend != "auto":
+        return backend
+    return "mujoco" if jax.default_backend() == "cpu" else "mjx"
 
 # The MP-MuJoCo envs' defaults for the Config fields left at None, chosen from the variation
 # sweep (docs/results.md, "Choosing the defaults"): on MP-HalfCheetah at 3.26 M env steps,
@@ -181,6 +211,21 @@ def physics_from_mujoco(d: "mujoco.MjData") -> Physics:
     )
 
 
+_SETTOTALMASS = re.compile(r'\s+settotalmass="([^"]+)"')
+
+
+def _model_source(xml: str) -> Tuple[str, Optional[float]]:
+    """The brax XML's text without ``<compiler settotalmass>`` (MuJoCo 3.17 warns about it at
+    every load) and the total mass it asked for (``None`` without one). The brax models load
+    no files of their own, so the text parses as the file did."""
+    with open(brax_asset(xml)) as f:
+        text = f.read()
+    found = _SETTOTALMASS.search(text)
+    if found is None:
+        return text, None
+    return _SETTOTALMASS.sub("", text, count=1), float(found.group(1))
+
+
 def load_model(xml: str, solver_options: Dict[str, Any], rne_sensor: bool = False) -> "mujoco.MjModel":
     """Load a brax XML model and apply solver overrides (field names of ``mjOption``).
 
@@ -192,14 +237,20 @@ def load_model(xml: str, solver_options: Dict[str, Any], rne_sensor: bool = Fals
         ConfigError: a bad ``solver_options`` (``solver_option_values``), before loading.
     """
     solver_options = solver_option_values(solver_options)
+    text, total_mass = _model_source(xml)
     if rne_sensor:
-        spec = mujoco.MjSpec.from_file(brax_asset(xml))
+        spec = mujoco.MjSpec.from_string(text)
         spec.worldbody.first_body().add_site(name="mppn_rne_probe")
         spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=mujoco.mjtObj.mjOBJ_SITE,
                         objname="mppn_rne_probe", name="mppn_rne_probe")
         model = spec.compile()
     else:
-        model = mujoco.MjModel.from_xml_path(brax_asset(xml))
+        model = mujoco.MjModel.from_xml_string(text)
+    if total_mass is not None:
+        # What the compiler's deprecated ``settotalmass`` did, as its warning advises: every
+        # array of the model comes out bit-identical (tests/test_env_options.py).
+        mujoco.mj_setTotalmass(model, total_mass)
+        mujoco.mj_setConst(model, mujoco.MjData(model))
     for key, value in solver_options.items():
         if key == "disableflags":
             model.opt.disableflags = int(model.opt.disableflags) | int(value)
@@ -224,7 +275,7 @@ class MujocoEnv(Env):
 
     Args:
         solver_options: ``mjOption`` overrides (default: the env's throughput settings).
-        backend: ``"mjx"`` or ``"mujoco"``.
+        backend: ``"auto"`` (``"mujoco"`` on CPU, ``"mjx"`` on GPU/TPU), ``"mjx"`` or ``"mujoco"``.
         nthread: MuJoCo C threads for ``backend="mujoco"`` (default: all cores), shared by the
             devices a rollout is split over.
         native_call: how ``backend="mujoco"`` calls MuJoCo C each control step: ``"ffi"`` (an
@@ -245,7 +296,7 @@ class MujocoEnv(Env):
     rne_postconstraint = False
     recommended = LOCOMOTION_DEFAULTS
 
-    def __init__(self, solver_options: Optional[Dict[str, Any]] = None, backend: str = "mjx",
+    def __init__(self, solver_options: Optional[Dict[str, Any]] = None, backend: str = "auto",
                  nthread: Optional[int] = None, native_call: str = "auto"):
         from envs.mujoco_native import CALLS
 
@@ -259,7 +310,7 @@ class MujocoEnv(Env):
             solver_option_values(solver_options)  # before anything loads: a dict of valid fields
         opts = dict(self.default_solver_options if solver_options is None else solver_options)
         self.solver_options = opts
-        self.backend = backend
+        self.backend = backend = resolve_backend(backend)
         self.mj_model = load_model(self.xml, opts)
         self.mjx_model = mjx.put_model(self.mj_model)
         # MJX's per-member factorisations without LAPACK: see envs/mjx_unroll.py.

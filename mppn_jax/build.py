@@ -40,7 +40,7 @@ def make_env(config: Config):
             f"config.env: got {config.env!r}; allowed: "
             f"{' | '.join(sorted(envs.registered_names()) + sorted(TEST_PROBLEMS))}"
         )
-    key = json.dumps([config.env, config.env_options], sort_keys=True, default=str)
+    key = _env_key(config)
     if key not in _ENVS:
         try:
             _ENVS[key] = envs.make(config.env, **config.env_options)
@@ -56,13 +56,23 @@ def make_env(config: Config):
     return _ENVS[key]
 
 
+def _env_key(config: Config) -> str:
+    return json.dumps([config.env, config.env_options], sort_keys=True, default=str)
+
+
 def resolve_defaults(config: Config) -> Config:
     """``config`` with its env-family fields (``policy``, ``obs_norm``, ``variation``, ``F``,
-    ``CR``, ``sigma``) filled from the env's ``recommended`` settings where they are ``None``."""
-    if config.is_resolved:
-        return config
+    ``CR``, ``sigma``) filled from the env's ``recommended`` settings where they are ``None``,
+    and an MP-MuJoCo env's ``backend`` (absent or ``"auto"``) replaced by the one it runs on:
+    results and checkpoints then name the physics, and a resume on another machine keeps it."""
     env = make_env(config)
-    return config.with_defaults(getattr(env, "recommended", None) if env is not None else None)
+    if env is None:
+        return config if config.is_resolved else config.with_defaults(None)
+    backend = getattr(env, "backend", None)
+    if backend is not None and config.env_options.get("backend", "auto") == "auto":
+        config = config.replace(env_options={**config.env_options, "backend": backend})
+        _ENVS[_env_key(config)] = env  # the same env under its resolved options: built once
+    return config if config.is_resolved else config.with_defaults(getattr(env, "recommended", None))
 
 
 def problem_key(config: Config) -> str:

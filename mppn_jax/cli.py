@@ -53,8 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="env option, repeatable (VALUE parsed as JSON when it can be), e.g. depth=5 gamma=0.99",
     )
     run.add_argument(
-        "--backend", choices=("mjx", "mujoco"),
-        help="physics of the MP-MuJoCo envs: mjx (XLA; GPU/TPU) or mujoco (MuJoCo C threads; CPU)",
+        "--backend", choices=("auto", "mjx", "mujoco"),
+        help="physics of the MP-MuJoCo envs: auto (default: mujoco on CPU, mjx on GPU/TPU), mjx (XLA) "
+             "or mujoco (MuJoCo C threads)",
     )
     run.add_argument("--algorithm", choices=algorithms.names(), help="ranking: mppn (paper), mpnds (ablation) or a baseline (docs/method.md §8)")
     run.add_argument(
@@ -85,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true", help="allow --out to name a folder that already holds a run")
     run.add_argument("--checkpoint-every", type=int, help="checkpoint every k generations (0 = end only)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--tensorboard", action="store_true",
+                     help="also log each generation's metrics as TensorBoard scalars in DIR/tensorboard")
     run.add_argument("--count-flops", action="store_true",
                      help="count the generation step's FLOPs into results.json (compiles the step once more)")
     run.add_argument("--out", metavar="DIR", help="output folder (required unless --resume)")
@@ -135,6 +138,8 @@ def config_from_args(args):
         fields["progress"] = False
     if args.count_flops:
         fields["count_flops"] = True
+    if args.tensorboard:
+        fields["tensorboard"] = True
     return Config.from_dict(fields)
 
 
@@ -220,5 +225,6 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 128 + int(getattr(signal, f["signal"]))
     print(summary(result))
-    print(f"wrote {out}/results.json, front.npz, checkpoint.npz, fronts.png, history.png")
+    print(f"wrote {out}/results.json, history.csv, front.npz, checkpoint.npz, fronts.png, history.png"
+          + (", tensorboard/" if result.config.tensorboard else ""))
     return 0

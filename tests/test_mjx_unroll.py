@@ -139,7 +139,7 @@ def test_a_literal_output_comes_back_as_a_jax_array():
 
 
 def test_mjx_step_is_unchanged_to_float32_rounding():
-    env = envs.make("mp_halfcheetah")
+    env = envs.make("mp_halfcheetah", backend="mjx")
     reset = jax.jit(jax.vmap(lambda k: env.reset(k).data))
     data = reset(jax.random.split(jax.random.PRNGKey(0), 4)).replace(ctrl=jnp.full((4, env.action_size), 0.7))
     step = functools.partial(mjx.step, env.mjx_model)
@@ -156,7 +156,7 @@ def test_mjx_step_is_unchanged_to_float32_rounding():
 
 
 def test_the_humanoid_env_calls_no_lapack_kernel():
-    env = envs.make("mp_humanoid")  # nv = 27: the column-oriented forms
+    env = envs.make("mp_humanoid", backend="mjx")  # nv = 27: the column-oriented forms
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     state = jax.eval_shape(jax.vmap(env.reset), keys)  # traced only, never run
     action = jnp.zeros((2, env.action_size))

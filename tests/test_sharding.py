@@ -31,7 +31,7 @@ print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.toli
 EVALUATE = r"""
 import json, jax, envs
 from mppn_jax.rollout import env_problem
-problem = env_problem(envs.make("mp_halfcheetah"), horizon=5, hidden_sizes=(16,))
+problem = env_problem(envs.make("mp_halfcheetah", backend="mjx"), horizon=5, hidden_sizes=(16,))
 params = problem.init(jax.random.PRNGKey(0), 8)
 f = jax.jit(problem.evaluate)(jax.random.PRNGKey(1), params)
 print(json.dumps({"devices": jax.local_device_count(), "fitness": f.tolist()}))
