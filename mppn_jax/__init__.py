@@ -5,7 +5,11 @@ this project implements it, with every decision the paper leaves open, is docs/m
 Entry point: ``evolve(Config(...))``.
 """
 
-from mppn_jax.config import Config, ConfigError
+from mppn_jax import devices as _devices
+
+_devices.configure()  # before anything starts JAX: one CPU device per core (mppn_jax/devices.py)
+
+from mppn_jax.config import Config, ConfigError  # noqa: E402
 from mppn_jax.build import build_problem
 from mppn_jax.evolve import evolve
 from mppn_jax.result import Result
