@@ -14,6 +14,7 @@ it compiled, goes first.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import time
 from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
@@ -170,13 +171,18 @@ class CompileCache:
             )
         return entry.jitted[static]
 
-    def compiled(self, tag: str, fn, static, problem: Problem, *args):
-        """``fn`` (one of :meth:`jitted`'s) compiled for the shapes of ``args``, once."""
+    def compiled(self, tag: str, fn, static, problem: Problem, *args, phase=None):
+        """``fn`` (one of :meth:`jitted`'s) compiled for the shapes of ``args``, once.
+
+        ``phase``: a context-manager factory entered around the compile when one runs (the
+        progress output's "compiling ..." line), not when the compile is cached.
+        """
         entry = self._entry(problem)
         shapes = tuple((x.shape, str(x.dtype)) for x in jax.tree_util.tree_leaves(args))
         key = (tag, static, shapes)
         if key not in entry.compiled:
-            entry.compiled[key] = self._compile(fn, *args)
+            with (phase() if phase is not None else contextlib.nullcontext()):
+                entry.compiled[key] = self._compile(fn, *args)
         return entry.compiled[key]
 
     def step_flops(self, static, problem: Problem, state, key, knobs) -> Tuple[Optional[float], float]:

@@ -92,6 +92,8 @@ class Config:
         archive_size: capacity of the MP-non-dominated archive.
         checkpoint_every: write a checkpoint every k generations (0 = only at the end).
         progress: show a progress bar.
+        tensorboard: also log each generation's metrics as TensorBoard scalars under
+            ``out_dir/tensorboard`` (``mppn_jax.runlog``; needs ``out_dir``).
         count_flops: count the generation step's FLOPs (XLA cost analysis) into
             ``Result.flops``; it compiles the step once more on its own (cached per problem and
             structure), and that compile time is reported as ``timing["flops_compile_s"]``.
@@ -134,6 +136,7 @@ class Config:
     checkpoint_every: int = 10
     progress: bool = True
     count_flops: bool = False
+    tensorboard: bool = False
 
     def __post_init__(self):
         # Normalise container types so the config is hashable and JSON round-trips.
@@ -250,6 +253,8 @@ class Config:
             _fail("progress", self.progress, "true | false")
         if not isinstance(self.count_flops, bool):
             _fail("count_flops", self.count_flops, "true | false")
+        if not isinstance(self.tensorboard, bool):
+            _fail("tensorboard", self.tensorboard, "true | false")
 
     # ---- validation against the problem ----------------------------------------------------
     def per_party(self, name: str, num_parties: int) -> np.ndarray:

@@ -18,9 +18,11 @@ generations done (``final["interrupted"]``); a second signal aborts at once.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
+import sys
 import time
 from typing import Dict, List, Optional
 
@@ -28,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mppn_jax import algorithms
 from mppn_jax import checkpoint as ckpt
 from mppn_jax.build import resolve_defaults
 from mppn_jax.compile import CHUNK, DEFAULT_CACHE, CompileCache, replicated_sharding, uses_devices
@@ -35,6 +38,7 @@ from mppn_jax.config import Config, ConfigError
 from mppn_jax.knobs import resolve
 from mppn_jax.problems import Problem
 from mppn_jax.result import Result, build_result
+from mppn_jax.runlog import RunLog
 from mppn_jax.runfiles import StopOnSignal, check_out_dir, check_resume, versions
 
 # Wall time a chunk of generations aims at: the progress bar's refresh, and the longest a
@@ -89,6 +93,8 @@ def evolve(
         check_resume(config, header, resume)
     if out_dir:
         check_out_dir(out_dir, resume, overwrite)
+    elif config.tensorboard:
+        raise ConfigError("config.tensorboard: got True without out_dir; allowed: False, or True with out_dir set")
     fns = cache.jitted(static, problem)
     config_json = json.dumps(config.to_dict())
     ckpt_path = os.path.join(out_dir, "checkpoint.npz") if out_dir else None
@@ -103,7 +109,8 @@ def evolve(
         loop_key = jnp.asarray(saved_key, dtype=loop_key.dtype)
         history = {k: [np.asarray(v)] for k, v in saved_hist.items()}
     else:
-        state = cache.compiled("init", fns.init, static, problem, key_init, knobs, eps_init)(key_init, knobs, eps_init)
+        state = cache.compiled("init", fns.init, static, problem, key_init, knobs, eps_init,
+                               phase=_phase(config, "compiling the initial population"))(key_init, knobs, eps_init)
     if uses_devices(problem) > 1:
         state = jax.device_put(state, replicated_sharding())
         loop_key = jax.device_put(loop_key, replicated_sharding())
@@ -111,13 +118,15 @@ def evolve(
     init_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    chunk = cache.compiled("chunk", fns.chunk, static, problem, state, loop_key, knobs, np.int32(1))
+    chunk = cache.compiled("chunk", fns.chunk, static, problem, state, loop_key, knobs, np.int32(1),
+                           phase=_phase(config, f"compiling the generation step ({_describe(config, problem)})"))
     compile_s = time.perf_counter() - t0
     step_flops, flops_compile_s = None, None
     if config.count_flops:
         step_flops, flops_compile_s = cache.step_flops(static, problem, state, loop_key, knobs)
 
     start = int(state.generation)
+    log = RunLog(out_dir, problem.party_names, _stacked(history), config.tensorboard) if out_dir else None
     bar = None
     if config.progress:
         from tqdm.auto import tqdm
@@ -136,8 +145,11 @@ def evolve(
             state, loop_key, buf = chunk(state, loop_key, knobs, np.int32(n))  # the state is donated
             rows = jax.device_get(buf)  # the one transfer per chunk (it waits for the chunk)
             per_gen_s = (time.perf_counter() - t_chunk) / n
+            rows = {k: np.asarray(v)[:n] for k, v in rows.items()}
             for k, v in rows.items():
-                history.setdefault(k, []).append(np.asarray(v)[:n])
+                history.setdefault(k, []).append(v)
+            if log is not None:
+                log.append(rows)
             done, chunks = done + n, chunks + 1
             if bar is not None:
                 _show(bar, {k: v[n - 1] for k, v in rows.items()}, n, (done - start) / (time.perf_counter() - t_run))
@@ -149,6 +161,8 @@ def evolve(
         if bar is not None:
             bar.close()
         hist = _stacked(history)
+        if log is not None:
+            log.close(hist)
         if ckpt_path:
             ckpt.save_checkpoint(ckpt_path, state, loop_key, hist, config_json, ver)
         gens_run = done - start
@@ -168,6 +182,34 @@ def evolve(
         if out_dir:
             result.save(out_dir)
     return result
+
+
+def _phase(config: Config, text: str):
+    """With ``config.progress``: a context manager printing ``text…`` to stderr before a long
+    step and its seconds after it (XLA compiles of a MuJoCo generation take a minute on a CPU,
+    and nothing else prints meanwhile)."""
+    if not config.progress:
+        return None
+
+    @contextlib.contextmanager
+    def show():
+        print(f"{text}…", end="", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+
+    return show
+
+
+def _describe(config: Config, problem: Problem) -> str:
+    """``"mppn, N = 64, mp_halfcheetah on mujoco, 2 devices"``: what the compile is for."""
+    backend = config.env_options.get("backend")
+    where = f"{problem.name} on {backend}" if backend else problem.name
+    devices = uses_devices(problem)
+    return (f"{algorithms.name_of(config.algorithm)}, N = {config.population_size}, {where}, "
+            f"{devices} device{'s' if devices > 1 else ''}")
 
 
 def _chunk_length(done: int, config: Config, per_gen_s: Optional[float]) -> int:

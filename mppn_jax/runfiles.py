@@ -19,7 +19,7 @@ import jax
 from mppn_jax.config import Config, ConfigError
 
 # Fields that may differ between a checkpointed run and the run that resumes it.
-RESUMABLE_CHANGES = ("generations", "progress", "checkpoint_every", "count_flops")
+RESUMABLE_CHANGES = ("generations", "progress", "checkpoint_every", "count_flops", "tensorboard")
 # Versions a checkpoint must share with the run that resumes it (bitwise resume needs them).
 RESUME_VERSIONS = ("mppn_jax", "jax", "jaxlib", "mujoco")
 # Files whose presence marks a folder as holding a run.
