@@ -88,7 +88,7 @@ def test_options_are_the_factory_signatures():
     ("mp_ftn", {"depth": 6.0}, "config.env_options.depth: got 6.0; allowed: 5, 6, 7"),
     ("mp_ftn", {"gamma": 1.5}, "config.env_options.gamma: got 1.5; allowed: a number in (0, 1]"),
     ("mp_ftn", {"gamma": 0}, "config.env_options.gamma: got 0; allowed: a number in (0, 1]"),
-    ("mp_halfcheetah", {"backend": "warp"}, "config.env_options.backend: got 'warp'; allowed: mjx, mujoco"),
+    ("mp_halfcheetah", {"backend": "warp"}, "config.env_options.backend: got 'warp'; allowed: auto, mjx, mujoco"),
     ("mp_hopper", {"nthread": 0}, "config.env_options.nthread: got 0; allowed: None (all cores) or an integer >= 1"),
     ("mp_hopper", {"nthread": 1.5}, "config.env_options.nthread: got 1.5; allowed: None (all cores) or an integer >= 1"),
     ("mp_swimmer", {"native_call": "ctypes"},

@@ -120,7 +120,7 @@ def test_tiny_evolve_same_seed_same_result():
 
 
 @pytest.mark.parametrize("options, needle", [
-    ({"backend": "warp"}, "backend: got 'warp'; allowed: mjx, mujoco"),
+    ({"backend": "warp"}, "backend: got 'warp'; allowed: auto, mjx, mujoco"),
     ({"backend": "mujoco", "nthread": 0}, "nthread: got 0"),
     ({"backend": "mujoco", "native_call": "ctypes"}, "native_call: got 'ctypes'; allowed: auto, ffi, callback"),
 ])
