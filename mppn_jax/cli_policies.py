@@ -24,6 +24,8 @@ def add_parsers(sub) -> None:
     pick.add_argument("--best", metavar="NAME", help="the best member in objective NAME")
     pick.add_argument("--consensus-first", action="store_true", help="consensus members before the others")
     pick.add_argument("--count", type=int, default=1, metavar="N", help="how many members (default 1)")
+    pick.add_argument("--index", type=int, metavar="I",
+                      help="the member in row I of the set, alone (report.html shows each member's command)")
     pick.add_argument("--out", required=True, metavar="DIR", help="folder for picked.json and the policy files")
     replay = sub.add_parser(
         "replay", help="roll a policy file out on its env",
@@ -63,7 +65,8 @@ def pick_main(args) -> int:
                 raise ConfigError(f"--min: got {text!r}; allowed: NAME=VALUE with VALUE a number (raw units)")
         run = pick_lib.load_run(args.run)
         members = pick_lib.pick(run, source=args.source, weights=args.weights, minimum=minimum or None,
-                                knee=args.knee, best=args.best, consensus_first=args.consensus_first, count=args.count)
+                                knee=args.knee, best=args.best, consensus_first=args.consensus_first, count=args.count,
+                                index=args.index)
         if not members:
             raise ConfigError(f"--min: no member of {args.source} passes {' '.join(args.min)}")
         files = []
@@ -75,7 +78,7 @@ def pick_main(args) -> int:
         return 2
     doc = {"run": os.path.abspath(args.run), "source": args.source, "selectors": {
         "weights": args.weights, "minimum": minimum, "knee": args.knee, "best": args.best,
-        "consensus_first": args.consensus_first, "count": args.count},
+        "consensus_first": args.consensus_first, "count": args.count, "index": args.index},
         "picked": [{**m.to_json(), "policy_file": os.path.basename(f)} for m, f in zip(members, files)]}
     atomic_write_json(os.path.join(args.out, "picked.json"), doc)
     print(pick_lib.table(members, run.names))

@@ -16,6 +16,8 @@ selectors, all on the run's own objectives (every objective maximised):
   than objectives) the plane Σ g_i = const is used, i.e. the largest Σ g_i.
 - ``best="speed"``: order by that objective, largest first.
 - ``consensus_first=True``: consensus members before the others (the order kept within each).
+- ``index=i``: the member in row ``i`` of the source set, alone (the rows report.html shows and
+  its ``pick --index`` commands name); no other selector goes with it.
 
 With none of ``weights``/``knee``/``best`` the source's own order is kept (the front and the
 consensus in selection order, best first). Ties go to the lower index.
@@ -111,12 +113,24 @@ def load_run(run: Union[str, Any]) -> RunData:
     return RunData(path, cfg, prob, list(prob["objective_names"]), sets)
 
 
-def _check_args(source, weights, minimum, knee, best, consensus_first, count):
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+
+def _check_args(source, weights, minimum, knee, best, consensus_first, count, index=None):
     """Everything that can be checked without the run (one-line ``ConfigError``s)."""
     if source not in SOURCES:
         raise ConfigError(f"source: got {source!r}; allowed: {' | '.join(SOURCES)}")
-    if not isinstance(count, (int, np.integer)) or isinstance(count, bool) or count < 1:
+    if not _is_int(count) or count < 1:
         raise ConfigError(f"count: got {count!r}; allowed: an integer >= 1")
+    if index is not None:
+        if not _is_int(index) or index < 0:
+            raise ConfigError(f"index: got {index!r}; allowed: an integer >= 0 (a row of the source set)")
+        others = [n for n, on in (("weights", weights is not None), ("minimum", bool(minimum)), ("knee", knee is True),
+                                  ("best", best is not None), ("consensus_first", consensus_first is True),
+                                  ("count", count != 1)) if on]
+        if others:
+            raise ConfigError(f"index: got it with {' and '.join(others)}; allowed: index alone (it names one member)")
     for name, v in (("knee", knee), ("consensus_first", consensus_first)):
         if not isinstance(v, bool):
             raise ConfigError(f"{name}: got {v!r}; allowed: true | false")
@@ -188,7 +202,7 @@ def order(f: np.ndarray, low, high, partition, names, consensus: np.ndarray, wei
 
 def pick(run_or_result, source: str = "front", weights: Optional[Sequence[float]] = None,
          minimum: Optional[Dict[str, float]] = None, knee: bool = False, best: Optional[str] = None,
-         consensus_first: bool = False, count: int = 1) -> List[Member]:
+         consensus_first: bool = False, count: int = 1, index: Optional[int] = None) -> List[Member]:
     """Up to ``count`` members of a run's ``source`` set, in pick order (module docstring).
 
     Args:
@@ -196,15 +210,23 @@ def pick(run_or_result, source: str = "front", weights: Optional[Sequence[float]
         source: ``"front" | "consensus" | "archive"``.
         weights, minimum, knee, best, consensus_first: the selectors (module docstring).
         count: how many (fewer when fewer pass ``minimum``; none is an empty list).
+        index: row ``index`` of ``source`` alone, instead of the selectors.
 
     Raises:
         ConfigError: one line naming the argument and its allowed values, before any work.
     """
-    _check_args(source, weights, minimum, knee, best, consensus_first, count)
+    _check_args(source, weights, minimum, knee, best, consensus_first, count, index)
     run = run_or_result if isinstance(run_or_result, RunData) else load_run(run_or_result)
     s, prob = run.sets[source], run.problem
-    rows = order(s["objectives"], prob["low"], prob["high"], prob["partition"], run.names, s["consensus"],
-                 weights, minimum, knee, best, consensus_first)[:count]
+    if index is not None:
+        n = len(s["objectives"])
+        if index >= n:
+            raise ConfigError(f"index: got {index}; allowed: " + (f"0 … {n - 1} (the {source}'s rows)" if n
+                              else f"none: the {source} is empty"))
+        rows = np.array([index])
+    else:
+        rows = order(s["objectives"], prob["low"], prob["high"], prob["partition"], run.names, s["consensus"],
+                     weights, minimum, knee, best, consensus_first)[:count]
     out = []
     for i in rows:
         fi = s["front_index"]

@@ -123,6 +123,23 @@ def test_consensus_source_and_flags(run):
            [m.index for m in mppn_jax.pick(out, weights=(0.3, 0.7), count=5)]
 
 
+def test_index_selects_that_row(run, tmp_path):
+    out, _, _, z = run
+    cons = z["consensus_indices"]
+    for source, params in (("front", z["params"]), ("archive", z["archive_params"]), ("consensus", z["params"][cons])):
+        for i in (0, len(params) - 1):
+            (m,) = mppn_jax.pick(out, source=source, index=i)
+            assert m.index == i and m.source == source
+            np.testing.assert_array_equal(m.params, params[i])
+    # The CLI: the policy file holds row I's θ and normaliser.
+    i = len(z["params"]) - 1
+    assert cli.main(["pick", "--run", out, "--index", str(i), "--out", str(tmp_path / "p")]) == 0
+    pol = load_policy(str(tmp_path / "p" / "policy_0.npz"))
+    assert pol.meta["index"] == i and pol.meta["source"] == "front"
+    np.testing.assert_array_equal(np.asarray(pol.params), z["params"][i])
+    np.testing.assert_array_equal(np.asarray(pol.norm.mean), z["obs_mean"][i])
+
+
 def test_cli_pick_writes_picked_json_and_policy_files(run, picked, capsys):
     out, _, doc, z = run
     folder, code = picked
@@ -211,6 +228,10 @@ def test_replay_reproduces_stored_objectives(run, picked, tmp_path):
     ({"best": "fast"}, ("best", "speed | capacity | energy | stability")),
     ({"knee": True, "best": "speed"}, ("knee", "at most one")),
     ({"knee": "yes"}, ("knee", "true | false")),
+    ({"index": -1}, ("index", "integer >= 0")),
+    ({"index": 10_000}, ("index", "0 … ", "front's rows")),
+    ({"index": 0, "best": "speed"}, ("index", "best", "alone")),
+    ({"index": 0, "count": 2}, ("index", "count", "alone")),
 ])
 def test_bad_input_is_one_line_config_error(run, kwargs, words):
     with pytest.raises(ConfigError) as e:
