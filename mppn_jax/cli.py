@@ -1,5 +1,5 @@
 """Command line: ``python -m mppn_jax run ...`` (a stable contract; scripts rely on it); ``pick`` and
-``replay`` (docs/policies.md) work on a finished run's folder.
+``replay`` (docs/policies.md) and ``report`` (docs/report.md) work on a finished run's folder.
 
 Precedence: built-in defaults < ``--config FILE`` (JSON with ``Config`` fields) < flags.
 With no ``--env`` (and none in the config file) it runs the built-in demo: ``mppn`` on
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="run MPPN-MORL (or an ablation) and write results",
         description="Run MPPN-MORL and write DIR/results.json, DIR/front.npz, DIR/checkpoint.npz, "
-        "DIR/fronts.png and DIR/history.png. Without --env: the built-in demo "
+        "DIR/fronts.png, DIR/history.png and DIR/report.html. Without --env: the built-in demo "
         f"({DEMO['env']}, N={DEMO['population_size']}, G={DEMO['generations']}).",
     )
     run.add_argument("--env", help=f"env or test problem: {', '.join(names)}")
@@ -88,9 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--count-flops", action="store_true",
                      help="count the generation step's FLOPs into results.json (compiles the step once more)")
     run.add_argument("--out", metavar="DIR", help="output folder (required unless --resume)")
-    from mppn_jax import cli_policies
+    from mppn_jax import cli_policies, report
 
     cli_policies.add_parsers(sub)
+    report.add_parser(sub)
     return parser
 
 
@@ -197,6 +198,10 @@ def main(argv=None) -> int:
         from mppn_jax import cli_policies
 
         return cli_policies.main(args)
+    if args.command == "report":
+        from mppn_jax import report
+
+        return report.main(args)
     if args.out is None and args.resume is None:
         parser.error("the following arguments are required: --out (unless --resume)")
     from mppn_jax.config import ConfigError
@@ -220,5 +225,5 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 128 + int(getattr(signal, f["signal"]))
     print(summary(result))
-    print(f"wrote {out}/results.json, front.npz, checkpoint.npz, fronts.png, history.png")
+    print(f"wrote {out}/results.json, front.npz, checkpoint.npz, fronts.png, history.png, report.html")
     return 0

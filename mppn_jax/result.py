@@ -100,7 +100,7 @@ class Result:
         }
 
     def save(self, out_dir: str) -> None:
-        """Write ``results.json``, ``front.npz`` and the plots into ``out_dir`` (atomically)."""
+        """Write ``results.json``, ``front.npz``, the plots and ``report.html`` into ``out_dir`` (atomically)."""
         os.makedirs(out_dir, exist_ok=True)
         ckpt.atomic_write_json(os.path.join(out_dir, "results.json"), self.to_json())
         extra = {}
@@ -117,9 +117,10 @@ class Result:
             objective_names=np.array(self.problem.objective_names),
             **extra,
         )
-        from mppn_jax import plots
+        from mppn_jax import plots, report
 
         plots.save_all(self, out_dir)
+        report.write_report(out_dir)
 
 
 def _plain(x):
