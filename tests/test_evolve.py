@@ -254,7 +254,7 @@ def test_cli_writes_the_documented_outputs(tmp_path, capsys):
     assert front["objectives"].shape == (len(doc["front"]["objectives"]), 6)
     assert front["params"].shape[0] == front["objectives"].shape[0]
     np.testing.assert_allclose(front["objectives"], np.array(doc["front"]["objectives"]).reshape(-1, 6))
-    for name in ("checkpoint.npz", "fronts.png", "history.png"):
+    for name in ("checkpoint.npz", "fronts.png", "history.png", "report.html"):
         assert (out / name).stat().st_size > 0
     assert not [p for p in os.listdir(out) if p.startswith(".tmp")]  # atomic writes leave nothing
     assert "MPHV" in capsys.readouterr().out

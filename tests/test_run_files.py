@@ -212,7 +212,7 @@ def test_files_get_the_users_umask(tmp_path):
     finally:
         os.umask(old)
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in tmp_path.iterdir()}
-    assert set(modes) >= {"results.json", "front.npz", "checkpoint.npz", "fronts.png", "history.png"}
+    assert set(modes) >= {"results.json", "front.npz", "checkpoint.npz", "fronts.png", "history.png", "report.html"}
     assert all(m == 0o640 for m in modes.values()), modes
 
 
