@@ -4,15 +4,15 @@ Built only from the files a run writes (``results.json`` + ``front.npz``, read b
 :func:`mppn_jax.pick.load_run`), so ``python -m mppn_jax report --run DIR`` regenerates it for
 any finished run. The page shows the sets of docs/method.md §6 in raw objective units:
 
-- per party, one scatter panel per pair of its objectives (:func:`party_pairs`): the archive,
-  the front and, ringed, the consensus, one mark per member (the final population is not in
-  the run's files; the front is its MP-non-dominated part);
+- per party, one scatter panel per pair of its objectives (:func:`party_pairs`): the front,
+  the consensus (rings on their front marks) and the rest of the archive, one mark per member
+  (the final population is not in the run's files; the front is its MP-non-dominated part);
 - parallel coordinates over all objectives, one line per front member, the consensus in black;
 - a table of the front members.
 
 Hovering a mark shows its set and row, every raw objective and the ``python -m mppn_jax pick
 --from SET --index I`` command that extracts it; clicking it puts that command in a copy box.
-plotly.js is inlined (about 4.7 MB), so the page needs no network.
+plotly.js is inlined (about 4.8 MB), so the page needs no network.
 """
 
 from __future__ import annotations
@@ -76,19 +76,24 @@ def _hover(names, f, source, index, consensus, front_index, command) -> str:
 
 
 def _traces(run, run_dir):
-    """Per set: objectives ``(n, M)``, hover texts, pick commands (consensus members: their front
-    row's; ``""`` for a test problem's)."""
+    """Per set: its legend name, objectives ``(n, M)``, hover texts and pick commands
+    (consensus members: their front row's; ``""`` for a test problem's). The archive's copies
+    of front members (the same θ) are left out: a mark on top of the front's would take its
+    hover and click (plotly favours the smaller mark)."""
     out, policies = {}, is_policy_run(run)
+    front_params = run.sets["front"]["params"]
     for source in ("archive", "front", "consensus"):
         s = run.sets[source]
-        f = s["objectives"]
-        fi = s["front_index"]
-        rows = range(len(f))
+        f, fi = s["objectives"], s["front_index"]
+        rows = np.arange(len(f))
+        if source == "archive":
+            rows = np.array([i for i in rows if not np.any(np.all(front_params == s["params"][i], axis=1))], int)
         cmds = [("" if not policies else pick_command(run_dir, "front", int(fi[i])) if source == "consensus"
-                 else pick_command(run_dir, source, i)) for i in rows]
-        texts = [_hover(run.names, f[i], source, i, bool(s["consensus"][i]), None if fi is None else int(fi[i]), cmds[i])
-                 for i in rows]
-        out[source] = (f, texts, cmds)
+                 else pick_command(run_dir, source, int(i))) for i in rows]
+        texts = [_hover(run.names, f[i], source, int(i), bool(s["consensus"][i]), None if fi is None else int(fi[i]), c)
+                 for i, c in zip(rows, cmds)]
+        name = f"rest of the archive ({len(rows)} of {len(f)})" if source == "archive" else f"{source} ({len(f)})"
+        out[source] = (name, f[rows], texts, cmds)  # (n, M)
     return out
 
 
@@ -115,14 +120,14 @@ def scatter_figure(run, run_dir):
     for p, (k, i, j) in enumerate(pairs):
         r, c = p // cols + 1, p % cols + 1
         for source in ("archive", "front", "consensus"):
-            f, texts, cmds = data[source]
+            name, f, texts, cmds = data[source]
             fig.add_trace(go.Scatter(
-                x=f[:, i], y=f[:, j], mode="markers", name=f"{source} ({len(f)})", legendgroup=source,
+                x=f[:, i], y=f[:, j], mode="markers", name=name, legendgroup=source,
                 showlegend=p == 0, marker=styles[source], hovertext=texts, hoverinfo="text", customdata=cmds,
             ), row=r, col=c)
         fig.update_xaxes(title_text=run.names[i], row=r, col=c)
         fig.update_yaxes(title_text=run.names[j], row=r, col=c)
-    fig.update_layout(height=PANEL_PX * rows + 90, margin=dict(l=60, r=20, t=90, b=50), hovermode="closest",
+    fig.update_layout(height=PANEL_PX * rows + 70, margin=dict(l=60, r=20, t=70, b=50), hovermode="closest",
                       legend=dict(orientation="h", x=0, y=1, yanchor="top", yref="container"),
                       plot_bgcolor="white", template="plotly_white")
     fig.update_xaxes(showline=True, linecolor="#888", mirror=True, zeroline=False)

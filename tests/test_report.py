@@ -31,7 +31,9 @@ from mppn_jax.config import Config
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars"]
+         "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars",
+         # the parallel coordinates are WebGL: software GL, which Chromium asks to opt in to
+         "--enable-unsafe-swiftshader"]
 WINDOW = (1400, 1900)
 FRONT_RGB, ARCHIVE_RGB = (0xd6, 0x27, 0x28), (0x9f, 0xb7, 0xd0)
 
@@ -53,9 +55,27 @@ PROBE = """<script>
       out.push(lab ? Array.from(lab.querySelectorAll("text.nums tspan.line")).map((e) => e.textContent) : null);
     }
   }
+  // Click the last front mark of the first panel with real mouse events at its pixel: plotly
+  // finds the nearest mark, the page's handler fills the copy box and marks the table row.
+  Plotly.Fx.unhover(gd);
+  const drawn = gd._fullData.filter((t) => t.xaxis === "x" && t.yaxis === "y" && t.x.length);  // no group if empty
+  const groups = gd.querySelectorAll(".subplot.xy .trace.scatter");
+  const front = groups[drawn.findIndex((t) => t.name.startsWith("front ("))];
+  const marks = front.querySelectorAll("path.point"), r = marks[marks.length - 1].getBoundingClientRect();
+  const at = {bubbles: true, cancelable: true, view: window, button: 0,
+              clientX: (r.left + r.right) / 2, clientY: (r.top + r.bottom) / 2};
+  const drag = gd.querySelector(".draglayer .xy .nsewdrag");
+  drag.dispatchEvent(new MouseEvent("mousemove", at));
+  await sleep(150);
+  drag.dispatchEvent(new MouseEvent("mousedown", at));
+  drag.dispatchEvent(new MouseEvent("mouseup", at));
+  drag.dispatchEvent(new MouseEvent("click", at));
+  await sleep(150);
+  const box = document.getElementById("pickcmd"), sel = document.querySelector("tr.sel");
+  const clicked = {box: box ? box.value : null, row: sel ? sel.id : null};
   const rect = (id) => { const r = document.getElementById(id).getBoundingClientRect();
                          return [r.left, r.top, r.right, r.bottom]; };
-  const doc = {labels: out, scatter: rect("scatter"), parcoords: rect("parcoords")};
+  const doc = {labels: out, clicked: clicked, scatter: rect("scatter"), parcoords: rect("parcoords")};
   const pre = document.createElement("pre"); pre.id = "probe"; pre.textContent = JSON.stringify(doc);
   document.body.appendChild(pre);
 })();
@@ -133,9 +153,15 @@ def _pairs(partition):
     return [(i, j) for objs in partition for i, j in itertools.combinations(objs, 2)]
 
 
+def _archive_rest(z):
+    """Rows of the archive whose θ is no front member's (the page marks those once, as front)."""
+    return [i for i, p in enumerate(z["archive_params"]) if not (z["params"] == p).all(axis=1).any()]
+
+
 def _sets(z):
     cons = z["consensus_indices"]
-    return [("archive", z["archive_objectives"]), ("front", z["objectives"]), ("consensus", z["objectives"][cons])]
+    return [("archive", z["archive_objectives"][_archive_rest(z)]), ("front", z["objectives"]),
+            ("consensus", z["objectives"][cons])]
 
 
 class Refs(html.parser.HTMLParser):
@@ -194,7 +220,7 @@ def test_hover_shows_index_raw_values_and_pick_command(page):
     cons = list(z["consensus_indices"])
     expected = []
     for _ in _pairs(page["doc"]["problem"]["partition"]):
-        expected += [("archive", i, i) for i in range(len(z["archive_objectives"]))]
+        expected += [("archive", i, i) for i in _archive_rest(z)]
         expected += [("front", i, i) for i in range(len(z["objectives"]))]
         expected += [("consensus", k, c) for k, c in enumerate(cons)]
     assert len(labels) == len(expected) and all(labels)
@@ -219,11 +245,15 @@ def test_the_pages_commands_pick_their_member(page):
     assert [int(i) for i, _ in rows] == list(range(len(z["objectives"])))
     if page["doc"]["config"]["env"] != "mp_cargorobot":
         assert "<code>" not in page["dom"] and 'id="pickbox"' not in page["dom"]  # a test problem: no policies
+        assert page["probe"]["clicked"] == {"box": None, "row": None}
         return
     table = [(i, re.search(r"<code>(.*?)</code>", r).group(1)) for i, r in rows]
-    archive_cmd = page["probe"]["labels"][len(z["archive_objectives"]) - 1][-1]  # the last archive mark's label
+    rest = _archive_rest(z)
+    archive_cmd = page["probe"]["labels"][len(rest) - 1][-1]  # the last archive mark's label
+    # Clicking the last front mark put its command in the copy box and marked its row.
+    assert page["probe"]["clicked"] == {"box": html.unescape(table[-1][1]), "row": f"front-{len(table) - 1}"}
     for cmd, params in ((html.unescape(table[-1][1]), z["params"][-1]),
-                        (archive_cmd, z["archive_params"][-1])):
+                        (archive_cmd, z["archive_params"][rest[-1]])):
         argv = shlex.split(cmd)
         assert argv[:4] == ["python", "-m", "mppn_jax", "pick"]
         assert cli.main(argv[3:]) == 0
@@ -246,10 +276,11 @@ def test_screenshot_shows_the_plots(page):
     def count(region, rgb, tol=0.06):
         return int(np.all(np.abs(region - np.asarray(rgb) / 255.0) < tol, axis=-1).sum())
 
-    # The scatter panels: red front discs (8 px; some under a consensus ring) and blue-grey archive discs.
+    # The scatter panels: red front discs (8 px; some under a consensus ring), blue-grey archive discs.
     z = page["z"]
     panels, scatter = len(_pairs(page["doc"]["problem"]["partition"])), crop(page["probe"]["scatter"])
-    assert count(scatter, FRONT_RGB) > 10 * panels and count(scatter, ARCHIVE_RGB) > 5 * panels
+    assert count(scatter, FRONT_RGB) > 10 * panels
+    assert (count(scatter, ARCHIVE_RGB) > 5 * panels) == bool(_archive_rest(z))
     # The parallel coordinates' WebGL canvas drew the lines, blended by plotly: red ones for the
     # front, grey (black blended) ones for the consensus. Its axes are light grey verticals, the
     # axis text blue-grey: columns near an axis are left out.
