@@ -76,10 +76,9 @@ def _hover(names, f, source, index, consensus, front_index, command) -> str:
 
 
 def _traces(run, run_dir):
-    """Per set: its legend name, objectives ``(n, M)``, hover texts and pick commands
-    (consensus members: their front row's; ``""`` for a test problem's). The archive's copies
-    of front members (the same θ) are left out: a mark on top of the front's would take its
-    hover and click (plotly favours the smaller mark)."""
+    """Per set: legend name, objectives ``(n, M)``, hover texts, pick commands (consensus: the front
+    row's; ``""`` for a test problem). The archive's copies of front members (same θ) are left
+    out: on top of a front mark they would take its hover and click (plotly favours small marks)."""
     out, policies = {}, is_policy_run(run)
     front_params = run.sets["front"]["params"]
     for source in ("archive", "front", "consensus"):

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 import mppn_jax
-from mppn_jax import cli
+from mppn_jax import cli, report
 from mppn_jax.config import Config
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -173,6 +173,13 @@ class Refs(html.parser.HTMLParser):
 
     def handle_starttag(self, tag, attrs):
         self.refs += [(tag, k, v) for k, v in attrs if k in ("src", "href")]
+
+
+def test_party_pairs_hand_computed():
+    assert report.party_pairs([[0, 1], [2, 3, 4]]) == [(0, 0, 1), (1, 2, 3), (1, 2, 4), (1, 3, 4)]
+    assert report.party_pairs([[0], [1, 2]]) == [(0, 0, 1), (1, 1, 2)]  # one objective: against the next party's
+    assert report.party_pairs([[0]]) == [(0, 0, 0)]
+    assert report.party_pairs([[0, 1, 2, 3, 4]]) == [(0, 0, 1), (0, 1, 2), (0, 2, 3), (0, 3, 4)]  # 10 pairs > 6
 
 
 def test_page_is_self_contained(page):
