@@ -146,19 +146,38 @@ def find_generation(pol: LoadedPolicy, env=None) -> Optional[int]:
     return None
 
 
+def _episode_keys(seed: int, start: int, episodes: int):
+    """Keys of episodes ``start, …, start + max(episodes, 2) − 1`` of seed ``seed``.
+
+    Episode k's key is ``split(PRNGKey(seed), n)[k]``, the same for every n > k (JAX's default
+    threefry is partitionable). At least two: XLA computes the policy of a batch of one episode
+    with matrix-vector products, whose sums round differently from the matrix-matrix products of
+    two or more, and a chaotic rollout turns that last-bit difference into another trajectory
+    within tens of steps (MP-HalfCheetah: 1e-7 at step 10, 1 by step 50). With two or more,
+    episode k is the same whatever the batch.
+    """
+    return jax.random.split(jax.random.PRNGKey(seed), start + max(episodes, 2))[start:]
+
+
 def replay(pol: LoadedPolicy, episodes: int, seed: int = 0, env=None) -> np.ndarray:
     """Objectives ``(episodes, M)`` of ``episodes`` fresh reset draws (episode k's key:
     ``split(PRNGKey(seed), episodes)[k]``, one reset draw each)."""
     env = pol.env() if env is None else env
-    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
-    return np.asarray(jax.jit(jax.vmap(lambda k: pol.evaluate(env, k, episodes=1)))(keys))
+    keys = _episode_keys(seed, 0, episodes)
+    return np.asarray(jax.jit(jax.vmap(lambda k: pol.evaluate(env, k, episodes=1)))(keys))[:episodes]
 
 
-def trace(pol: LoadedPolicy, episodes: int, seed: int = 0, env=None):
+def trace(pol: LoadedPolicy, episodes: int, seed: int = 0, env=None, start: int = 0, states: bool = False):
     """Per-step terms of the episodes ``replay`` runs: ``rewards (K, T, M)``, ``alive (K, T)``
-    (1 until the step after termination), ``actions (K, T, ...)``."""
+    (1 until the step after termination), ``actions (K, T, ...)``; with ``states`` also
+    ``qpos (K, T + 1, nq)`` and ``qvel (K, T + 1, nv)`` of an MP-MuJoCo env: the reset state,
+    then the state after each step (what ``render`` draws). Episodes ``start, …, start + K − 1``.
+    """
     env = pol.env() if env is None else env
-    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+
+    def qs(state):
+        p = env.physics(state.data)
+        return p.qpos, p.qvel
 
     def episode(key):
         state = env.reset(jax.random.split(key, 1)[0])  # the reset key make_rollout gives episode 0
@@ -167,12 +186,15 @@ def trace(pol: LoadedPolicy, episodes: int, seed: int = 0, env=None):
             alive = 1.0 - state.done
             action = pol.act(state.obs)
             state = env.step(state, action)
-            return state, (state.reward, alive, action)
+            return state, (state.reward, alive, action) + (qs(state) if states else ())
 
         _, out = jax.lax.scan(body, state, None, length=pol.meta["horizon"])
+        if states:  # prepend the reset state: (T + 1, ...)
+            out = out[:3] + tuple(jnp.concatenate([q[None], qt]) for q, qt in zip(qs(state), out[3:]))
         return out
 
-    return tuple(np.asarray(x) for x in jax.jit(jax.vmap(episode))(keys))
+    out = jax.jit(jax.vmap(episode))(_episode_keys(seed, start, episodes))
+    return tuple(np.asarray(x)[:episodes] for x in out)
 
 
 def write_trace(path: str, pol: LoadedPolicy, rewards, alive) -> None:
