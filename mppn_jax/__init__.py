@@ -12,10 +12,12 @@ from mppn_jax.result import Result
 from mppn_jax.pick import pick
 from mppn_jax.policy_file import load_policy
 from mppn_jax.problems import Problem, dtlz2, function_problem, zdt1
+from mppn_jax.render import Movie, render  # mppn_jax.render is the function (the module: importlib)
 
 __all__ = [
     "Config",
     "ConfigError",
+    "Movie",
     "Problem",
     "Result",
     "build_problem",
@@ -24,6 +26,7 @@ __all__ = [
     "function_problem",
     "load_policy",
     "pick",
+    "render",
     "zdt1",
 ]
 __version__ = "0.1.0"

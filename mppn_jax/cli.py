@@ -1,5 +1,5 @@
-"""Command line: ``python -m mppn_jax run ...`` (a stable contract; scripts rely on it); ``pick`` and
-``replay`` (docs/policies.md) work on a finished run's folder.
+"""Command line: ``python -m mppn_jax run ...`` (a stable contract; scripts rely on it); ``pick``,
+``replay`` and ``render`` (docs/policies.md) work on a finished run's folder and its policy files.
 
 Precedence: built-in defaults < ``--config FILE`` (JSON with ``Config`` fields) < flags.
 With no ``--env`` (and none in the config file) it runs the built-in demo: ``mppn`` on
@@ -193,9 +193,9 @@ def summary(result) -> str:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command in ("pick", "replay"):
-        from mppn_jax import cli_policies
+    from mppn_jax import cli_policies
 
+    if args.command in cli_policies.COMMANDS:
         return cli_policies.main(args)
     if args.out is None and args.resume is None:
         parser.error("the following arguments are required: --out (unless --resume)")

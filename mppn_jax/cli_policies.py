@@ -1,5 +1,6 @@
-"""Command line for a finished run's policies: ``python -m mppn_jax pick`` and ``replay``
-(docs/policies.md). ``mppn_jax.cli`` adds these subcommands and hands their arguments here."""
+"""Command line for a finished run's policies: ``python -m mppn_jax pick``, ``replay`` and
+``render`` (docs/policies.md). ``mppn_jax.cli`` adds these subcommands and hands their arguments
+here."""
 
 from __future__ import annotations
 
@@ -7,8 +8,11 @@ import os
 import sys
 
 
+COMMANDS = ("pick", "replay", "render")
+
+
 def add_parsers(sub) -> None:
-    """Add the ``pick`` and ``replay`` subcommands to ``sub`` (argparse subparsers)."""
+    """Add the ``pick``, ``replay`` and ``render`` subcommands to ``sub`` (argparse subparsers)."""
     pick = sub.add_parser(
         "pick", help="pick members of a finished run and write them as policy files",
         description="Pick members of a run's front, consensus or archive (docs/policies.md), print them, and write "
@@ -36,11 +40,31 @@ def add_parsers(sub) -> None:
     replay.add_argument("--trace", metavar="FILE.csv", help="write per-step objective terms of the K episodes")
     replay.add_argument("--reproduce", action="store_true",
                         help="also find the run's evaluation key for this member and compare with the stored objectives")
+    render = sub.add_parser(
+        "render", help="render policy files' episodes side by side into a video (MP-MuJoCo envs)",
+        description="Render one replay episode of each policy file offscreen (mujoco.Renderer), side by side, each "
+                    "tile captioned with the episode's objectives, into FILE.mp4 or FILE.gif (docs/policies.md). "
+                    "MUJOCO_GL picks the OpenGL backend (default: egl, else osmesa).",
+    )
+    render.add_argument("--policy", required=True, nargs="+", metavar="P", help="policy files written by pick")
+    render.add_argument("--out", required=True, metavar="FILE", help="the video: a .mp4 (H.264) or .gif file")
+    render.add_argument("--episode", type=int, default=0, metavar="K",
+                        help="episode K of `replay --seed S` (default 0)")
+    render.add_argument("--seed", type=int, default=0, help="seed of the reset draws, as replay's (default 0)")
+    render.add_argument("--steps", type=int, metavar="N", help="control steps to show (default: the whole horizon)")
+    render.add_argument("--stride", type=int, metavar="K",
+                        help="control steps per frame (default: the fewest that keep real time at <= 30 frames/s)")
+    render.add_argument("--fps", type=float, help="frames per second (default: real time)")
+    render.add_argument("--width", type=int, default=320, help="pixels of each tile's picture (default 320)")
+    render.add_argument("--height", type=int, default=240, help="pixels of each tile's picture (default 240)")
+    render.add_argument("--camera", metavar="NAME",
+                        help="free, or a camera name or index of the model (default: track where it exists, else free)")
+    render.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main(args) -> int:
-    """Run the ``pick`` or ``replay`` subcommand; exit code 2 on a bad argument."""
-    return pick_main(args) if args.command == "pick" else replay_main(args)
+    """Run the ``pick``, ``replay`` or ``render`` subcommand; exit code 2 on a bad argument."""
+    return {"pick": pick_main, "replay": replay_main, "render": render_main}[args.command](args)
 
 
 def pick_main(args) -> int:
@@ -113,3 +137,29 @@ def replay_main(args) -> int:
         policy_file.write_trace(args.trace, pol, rewards, alive)
         print(f"wrote {args.trace}")
     return 0 if not args.reproduce or g is not None else 1
+
+
+def render_main(args) -> int:
+    """Exit code 2 on a bad argument or file, 1 when rendering cannot run here (no OpenGL, no
+    imageio): one line on stderr, before anything compiles."""
+    from mppn_jax import gl
+    from mppn_jax.config import ConfigError
+    from mppn_jax.render import render
+
+    camera = int(args.camera) if args.camera is not None and args.camera.isdigit() else args.camera
+    try:
+        video = render(args.policy, args.out, fps=args.fps, progress=not args.no_progress, episode=args.episode,
+                       seed=args.seed, steps=args.steps, width=args.width, height=args.height, stride=args.stride,
+                       camera=camera)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except gl.Unavailable as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    for ep in video.episodes:
+        values = "  ".join(f"{n} {v:.4g}" for n, v in ep.objectives.items())
+        print(f"{ep.label}: {ep.policy.meta['env']} episode {ep.episode} (seed {ep.seed}): {values}")
+    print(f"wrote {args.out}: {video.frames} frames of {video.width}x{video.height} at {video.fps:.3g} frames/s "
+          f"(every {video.stride} of {video.steps} steps)")
+    return 0
