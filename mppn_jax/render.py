@@ -92,6 +92,10 @@ def _load(policies) -> List[tuple]:
             raise ConfigError(f"--policy {label}: env {pol.meta['env']!r} has no MuJoCo model to render; allowed: "
                               f"policies of {', '.join(envs.MUJOCO_ENVS)}")
         out.append((label, pol))
+    names = [label for label, _ in out]
+    if len(set(names)) < len(names):  # e.g. policy_0.npz of two pick folders: name the folder too
+        out = [(os.path.join(os.path.basename(os.path.dirname(os.path.abspath(os.fspath(p)))), label)
+                if not isinstance(p, LoadedPolicy) else label, pol) for p, (label, pol) in zip(policies, out)]
     return out
 
 
