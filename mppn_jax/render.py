@@ -8,8 +8,8 @@ every control step. Each frame sets ``MjData.qpos``/``qvel`` to one of those sta
 ``mj_forward``s and draws it with ``mujoco.Renderer`` offscreen (``mppn_jax.gl`` picks the GL
 backend), so the video shows the replayed trajectory, not a re-simulation. A tile is a caption
 band (the policy, the episode, the step and the episode's objectives by name, aggregated as the
-engine does: docs/method.md §9; ``mppn_jax.captions``) above the frame; tiles are placed left to right. Only the
-MP-MuJoCo envs have a model to draw.
+engine does: docs/method.md §9; ``mppn_jax.captions``) above the frame; tiles go left to
+right. Only the MP-MuJoCo envs have a model to draw.
 """
 
 from __future__ import annotations
@@ -37,10 +37,9 @@ SHADOW_SIZE = 1024  # MuJoCo's 4096² shadow map dominates software (llvmpipe) r
 @dataclasses.dataclass
 class Episode:
     """One tile's episode: ``qpos (T + 1, nq)``/``qvel`` (reset state, then after each step),
-    ``actions (T, A)``,
-    ``steps`` counted before termination (≤ T), ``objectives`` by name (the engine's
-    ``aggregation``, ``"mean"`` or ``"sum"``, over those steps), ``label``, ``episode``/``seed``
-    (its replay key)."""
+    ``actions (T, A)``, ``steps`` counted before termination (≤ T), ``objectives`` by name
+    (the engine's ``aggregation``, ``"mean"`` or ``"sum"``, over those steps), ``label``,
+    ``episode``/``seed`` (its replay key)."""
 
     label: str
     policy: LoadedPolicy
