@@ -171,12 +171,12 @@ class MultiPartyEnv(gymnasium.Env):
         """The key ``env.reset`` gets (module docstring); advances the seed's episode count."""
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
                                  or not 0 <= seed < _SEED_LIMIT):
-            raise _error("reset seed", seed, f"None or an integer in [0, 2**63)")
+            raise _error("reset seed", seed, "None or an integer in [0, 2**63)")
         options = {} if options is None else options
         unknown = [k for k in options if k not in RESET_OPTIONS]
         if unknown or len(options) > 1:
-            raise _error("reset options", dict(options), "None or a dict with one of: key (an evaluation key), "
-                         "reset_key (env.reset's key)")
+            raise option_error(f"envs.gym.reset options: got keys {sorted(map(str, options))}; allowed: None or a "
+                               "dict with one of: key (an evaluation key), reset_key (env.reset's key)")
         super().reset(seed=None if seed is None else int(seed))
         if seed is not None:
             self._seed, self._episode = int(seed), 0

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from typing import Optional
 
-
 import jax.numpy as jnp
 import mujoco
 import numpy as np
