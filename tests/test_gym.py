@@ -283,10 +283,10 @@ def test_rgb_array_frames_show_the_model_moving(tmp_path):
 
 
 def test_example_script_runs():
-    """examples/mo_gymnasium_search.py, tiny: three weight vectors, finite objectives by name."""
+    """docs/examples/mo_gymnasium_search.py, tiny: three weight vectors, finite objectives by name."""
     import runpy
 
-    main = runpy.run_path(os.path.join(os.path.dirname(__file__), "..", "examples", "mo_gymnasium_search.py"))["main"]
+    main = runpy.run_path(os.path.join(os.path.dirname(__file__), "..", "docs", "examples", "mo_gymnasium_search.py"))["main"]
     results = main(["--env", "mppn/MPSwimmer-v0", "--horizon", "8", "--iterations", "2"])
     assert [r["party_weights"] for r in results] == [(1.0, 0.0), (0.5, 0.5), (0.0, 1.0)]
     for r in results:

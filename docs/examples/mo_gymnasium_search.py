@@ -6,7 +6,7 @@ vector reward), with one fixed reset seed (common random numbers). What it print
 vector return divided by the episode's length: the engine's objectives for that policy and
 reset (docs/gym.md, "Reward terms"). A sketch of the interface, not a competitive MORL method.
 
-    python examples/mo_gymnasium_search.py --env mppn/MPSwimmer-v0 --horizon 200 --iterations 30
+    python docs/examples/mo_gymnasium_search.py --env mppn/MPSwimmer-v0 --horizon 200 --iterations 30
 """
 
 from __future__ import annotations
