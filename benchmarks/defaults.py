@@ -74,6 +74,9 @@ def main(argv=None):
     for _ in range(args.reps):
         for n in names:  # alternating: drift in the machine's speed hits every variant alike
             runs[n].append(run_variant(n, args))
+            # each run as it ends (stderr), so a run cut short still leaves its numbers
+            print(json.dumps({"variant": n, **{k: v for k, v in runs[n][-1].items() if k != "versions"}}),
+                  file=sys.stderr, flush=True)
     med = {n: statistics.median(r["env_steps_per_s"] for r in rs) for n, rs in runs.items()}
     doc = {
         "benchmark": "defaults", "env": args.env, "population_size": args.population_size, "horizon": args.horizon,

@@ -65,11 +65,14 @@ def replicated_sharding():
 
 
 def uses_devices(problem: Problem) -> int:
-    """Local devices a problem's generation step spans: all of them, except for problems whose
-    evaluation cannot be split (the ``mujoco`` backend's ``pure_callback`` fallback), which keep
-    one device (a replicated state would make the other devices wait at a collective for the
-    whole rollout, and XLA aborts waits longer than 40 s)."""
-    return jax.local_device_count() if problem.info.get("shardable", True) else 1
+    """Local devices a problem's generation step spans: all of them for env problems, whose
+    rollouts are split over the devices (``rollout.env_problem`` sets ``info["shardable"]``),
+    except where the evaluation cannot be split (the ``mujoco`` backend's ``pure_callback``
+    fallback: a replicated state would make the other devices wait at a collective for the
+    whole rollout, and XLA aborts waits longer than 40 s). Function problems keep one device:
+    the engine does not split a user's function, so more devices would only repeat its work,
+    and ordered effects (``jax.debug.callback(..., ordered=True)``) cannot run on several."""
+    return jax.local_device_count() if problem.info.get("shardable", False) else 1
 
 
 def make_chunk(step: Callable, length: int = CHUNK, sharding=None) -> Callable:

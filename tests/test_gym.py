@@ -26,7 +26,7 @@ import envs
 import envs.gym as eg
 from mppn_jax.errors import ConfigError
 from mppn_jax.obs_norm import Normaliser
-from mppn_jax.policy_file import LoadedPolicy, replay, trace
+from mppn_jax.policy_file import LoadedPolicy, replay
 
 ALL = tuple(eg.IDS)
 T = 20
@@ -155,18 +155,35 @@ def test_rewards_sum_to_horizon_times_engine_objectives(name, engine):
             np.testing.assert_array_equal(row, np.asarray(raw).view(np.float64))
 
 
+def _one_episode(env, pol, key):
+    """Per-step rewards ``(1, T, M)`` and alive flags of one episode (``key``'s reset draw), the
+    env's jitted reset and steps under ``vmap`` over a batch of one."""
+
+    def episode(k):
+        def body(state, _):
+            alive = 1.0 - state.done
+            state = env.step(state, pol.act(state.obs))
+            return state, (state.reward, alive)
+
+        return jax.lax.scan(body, env.reset(jax.random.split(k, 1)[0]), None, length=pol.meta["horizon"])[1]
+
+    rewards, alive = jax.jit(jax.vmap(episode))(key[None])
+    return np.asarray(rewards), np.asarray(alive)
+
+
 @pytest.mark.parametrize("name", ["mp_cargorobot", "mp_halfcheetah"])
 def test_seeded_episodes_are_the_replay_commands_episodes(name, engine):
     """reset(seed=s) and the resets after it run episodes 0, 1, 2 of ``replay --seed s``: their
     reset keys are ``split(split(PRNGKey(s), K)[k], 1)[0]``, their rewards sum to the engine's
-    evaluation with ``split(PRNGKey(s), K)[k]``, and episode 0's per-step rewards are the
-    replay trace's (``trace(..., 1, seed=s)``) to 4 float32 ulps. Not always bitwise: XLA may
-    fuse a term's last multiply-add into an FMA in one program and not in another (seen once in
-    80 rewards here). ``replay`` over K > 1 episodes batches them, which moves the engine's own
-    values by ulps too (the policy's matmul over a batch of 3 rounds differently)."""
+    evaluation with ``split(PRNGKey(s), K)[k]``, and episode 0's per-step rewards are those of
+    the env's own jitted steps over one episode (a batch of one, as the adapter acts: ``trace``
+    batches at least two episodes, whose policy matmul rounds differently) to 4 float32 ulps.
+    Not always bitwise: XLA may fuse a term's last multiply-add into an FMA in one program and
+    not in another (seen once in 80 rewards here). ``replay`` over K > 1 episodes batches them,
+    which moves the engine's own values by ulps too."""
     env, pol, evaluate, act = engine(name)
     keys = jax.random.split(jax.random.PRNGKey(4), 3)
-    want_trace, alive, _ = trace(pol, 1, seed=4, env=env)
+    want_trace, alive = _one_episode(env, pol, keys[0])
     g = eg.make(name, horizon=pol.meta["horizon"])
     got = []
     for k in range(3):
