@@ -42,7 +42,7 @@ def _run(env, key, actions):
 
 @pytest.fixture(scope="module", params=AVAILABLE)
 def rollout(request):
-    env = envs.make(request.param)
+    env = envs.make(request.param, backend="mjx")
     actions = np.asarray(jax.random.uniform(jax.random.PRNGKey(1), (STEPS, env.action_size), minval=-1, maxval=1))
     return _run(env, jax.random.PRNGKey(0), actions)
 

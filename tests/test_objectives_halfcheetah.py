@@ -15,7 +15,7 @@ import envs
 def cheetah():
     from mujoco import mjx
 
-    env = envs.make("mp_halfcheetah")
+    env = envs.make("mp_halfcheetah", backend="mjx")
     forward = jax.jit(lambda d: mjx.forward(env.mjx_model, d))
     return env, (jax.jit(env.reset), forward), jax.jit(env.step)
 

@@ -113,7 +113,7 @@ def check_metrics(env, res):
 
 @pytest.fixture(scope="module")
 def hopper():
-    env = envs.make("mp_hopper")
+    env = envs.make("mp_hopper", backend="mjx")
     z = np.zeros(env.action_size)
     cases = {
         "still": ({}, {}, z),
@@ -188,7 +188,7 @@ def c_head_z(env, qpos):
 
 @pytest.fixture(scope="module")
 def walker():
-    env = envs.make("mp_walker")
+    env = envs.make("mp_walker", backend="mjx")
     z = np.zeros(env.action_size)
     cases = {
         "still": ({}, {}, z),
@@ -253,7 +253,7 @@ def test_walker_energy(walker):
 
 @pytest.fixture(scope="module")
 def swimmer():
-    env = envs.make("mp_swimmer")
+    env = envs.make("mp_swimmer", backend="mjx")
     z = np.zeros(env.action_size)
     cases = {
         "still": ({}, {}, z),

@@ -44,7 +44,7 @@ def terms_of(env, qpos, qvel, action):
 
 @pytest.fixture(scope="module")
 def pusher():
-    return envs.make("mp_pusher")
+    return envs.make("mp_pusher", backend="mjx")
 
 
 def test_pusher_layout(pusher):
@@ -129,7 +129,7 @@ def test_pusher_fingertip_speed(pusher):
 
 @pytest.fixture(scope="module")
 def humanoid():
-    return envs.make("mp_humanoid")
+    return envs.make("mp_humanoid", backend="mjx")
 
 
 def com(model, data):
