@@ -26,8 +26,6 @@ from envs.gym import MultiPartyEnv, _error, built_env, loop_jit
 from envs.mujoco_base import Physics
 from envs.mujoco_native import _has_quaternions
 
-GL_HINT = ("rendering needs an OpenGL backend: set MUJOCO_GL=egl (Debian package libegl1) or "
-           "MUJOCO_GL=osmesa (libosmesa6) before mujoco is imported")
 
 
 class MujocoMultiPartyEnv(MultiPartyEnv):
@@ -97,7 +95,10 @@ class MujocoMultiPartyEnv(MultiPartyEnv):
                 self._renderer = mujoco.Renderer(self.model, self._height, self._width)
             except Exception as e:  # no GL context: the one-line hint, then MuJoCo's reason
                 reason = (str(e).strip().splitlines() or [""])[0]
-                raise RuntimeError(f"envs.gym: {GL_HINT} ({type(e).__name__}: {reason})") from None
+                from mppn_jax.gl import install_hint  # the one list of GL packages (render uses it too)
+
+                raise RuntimeError(f"envs.gym: rendering needs an OpenGL backend: {install_hint()} "
+                                   f"({type(e).__name__}: {reason})") from None
         camera = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "track")
         self._renderer.update_scene(self.data, camera=camera if camera >= 0 else -1)
         return self._renderer.render()
