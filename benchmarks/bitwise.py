@@ -5,9 +5,10 @@
 ``--out after.json`` on the new, then ``python benchmarks/bitwise.py --compare before.json
 after.json`` (exit 1 when a digest differs). Each run goes through the public API,
 ``evolve(Config(...))``: every algorithm on MP-CargoRobot and ZDT1, MP-FTN, hard constraints,
-SBX, Gaussian steps with observation normalisation, DTLZ2, MP-HalfCheetah on MuJoCo C and a
-40-generation demo. Digests cover the population, fitness, front, consensus, archive and
-every history entry. Run it once with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
+SBX, Gaussian steps with observation normalisation, DTLZ2, MP-HalfCheetah on MuJoCo C (the
+``"fast"`` solver preset pinned: the default before issue 16, so older checkouts' digests stay
+comparable) and a 40-generation demo. Digests cover the population, fitness, front, consensus,
+archive and every history entry. Run it once with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
 too (``--runs cargo_mppn zdt1_mppn hc_mujoco demo_short``) for the 2-device path.
 """
 
@@ -30,8 +31,10 @@ RUNS["cargo_sbx"] = dict(env="mp_cargorobot", variation="sbx", population_size=8
 RUNS["cargo_gauss_norm"] = dict(env="mp_cargorobot", variation="gaussian", obs_norm=True, population_size=8,
                                 generations=6, horizon=10)
 RUNS["dtlz2"] = dict(env="dtlz2", population_size=12, generations=15)
-RUNS["hc_mujoco"] = dict(env="mp_halfcheetah", env_options={"backend": "mujoco"}, population_size=8, generations=4,
-                         horizon=20)
+# The "fast" solver preset, the MuJoCo default when the earlier digests were taken (issue 16 made
+# "faithful" the default): pinned, so digests of older checkouts stay comparable.
+RUNS["hc_mujoco"] = dict(env="mp_halfcheetah", env_options={"backend": "mujoco", "solver_preset": "fast"},
+                         population_size=8, generations=4, horizon=20)
 RUNS["demo_short"] = dict(env="mp_cargorobot", population_size=64, generations=40)
 
 

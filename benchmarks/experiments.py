@@ -71,7 +71,9 @@ def env_config(name: str, backend: str):
     import envs
 
     if name in envs.MUJOCO_ENVS:
-        return name, {"backend": backend}
+        # The committed grid (benchmarks/results/grid_paper) ran on what is now the "fast"
+        # preset: pinned, so a re-run cell reproduces the committed one (docs/results.md).
+        return name, {"backend": backend, "solver_preset": "fast"}
     return name, {}
 
 

@@ -4,8 +4,9 @@ The procedure (issue 13, docs/method.md §1), the same for every env:
 
 - ``low``: the worst value of each objective over the zero-action policy and 64 random
   policies of each policy class (the 2×64 MLP and the linear policy, the initialiser's draws,
-  raw observations), one episode each from reset key 0, T = 1000, the env's default solver
-  settings and the ``mujoco`` backend.
+  raw observations), one episode each from reset key 0, T = 1000, the ``mujoco`` backend and
+  the ``--solver-preset`` (default ``fast``: the committed table, ``benchmarks/results/
+  normalisation_low.json`` and the grid whose highs it takes were measured on it).
 - ``high``: the best value of each objective that any paper-budget run reached (N = 64,
   G = 300, T = 1000; every algorithm, setting and seed in the ``--cells`` folders; the final
   populations' objectives).
@@ -33,7 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MUJOCO_ENVS = ("mp_halfcheetah", "mp_hopper", "mp_walker", "mp_swimmer", "mp_pusher", "mp_humanoid")
 
 
-def measure_low(env_name: str, horizon: int, members: int) -> dict:
+def measure_low(env_name: str, horizon: int, members: int, solver_preset: str = "fast") -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -42,7 +43,8 @@ def measure_low(env_name: str, horizon: int, members: int) -> dict:
 
     values = {}
     for policy in ("mlp", "linear"):
-        problem = build_problem(Config(env=env_name, env_options={"backend": "mujoco"}, horizon=horizon,
+        problem = build_problem(Config(env=env_name, env_options={"backend": "mujoco", "solver_preset": solver_preset},
+                                       horizon=horizon,
                                        policy=policy, obs_norm=False, variation="de", F=0.5, CR=0.9))
         params = problem.init(jax.random.PRNGKey(0), members)
         values[f"random_{policy}"] = np.asarray(jax.jit(problem.evaluate)(jax.random.PRNGKey(0), params), float)
@@ -94,6 +96,8 @@ def main(argv=None):
     ap.add_argument("--presets", nargs="+", default=["paper"],
                     help="budget presets whose cells count for high (the procedure: paper)")
     ap.add_argument("--low-from", metavar="JSON", help="reuse the low measurements of an earlier run's JSON")
+    ap.add_argument("--solver-preset", default="fast", choices=("faithful", "fast", "xml"),
+                    help="the envs' solver settings for the lows (default: fast, those of the committed table)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     from mppn_jax.runfiles import versions
@@ -108,7 +112,7 @@ def main(argv=None):
                  "installed_low": np.array([r["installed"][0] for r in rows]),
                  "installed_high": np.array([r["installed"][1] for r in rows])}
         else:
-            m = measure_low(env_name, args.horizon, args.members)
+            m = measure_low(env_name, args.horizon, args.members, args.solver_preset)
         best = best_reached(env_name, args.cells, tuple(args.presets)) if args.cells else None
         rows = []
         for i, name in enumerate(m["names"]):

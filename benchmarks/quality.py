@@ -50,12 +50,15 @@ def reevaluate(cell, k: int) -> dict:
     import jax
     import jax.numpy as jnp
 
+    import envs
     from mppn_jax import Config
     from mppn_jax.build import build_problem
     from mppn_jax.obs_norm import Normaliser
 
     data = np.load(cell["_npz"], allow_pickle=False)
-    config = Config.from_dict(cell["config"])
+    # The run's own physics: cells from before issue 16 name no solver preset and ran on "fast".
+    cfg = {**cell["config"], "env_options": envs.recorded_options(cell["config"]["env"], cell["config"]["env_options"])}
+    config = Config.from_dict(cfg)
     problem = build_problem(config)
     params = jnp.asarray(data["params"])
     runs = []

@@ -10,7 +10,7 @@ For every env and population size, in one process:
     separately; ``rollout_share`` = rollout-only time / step time (the rest is the generation
     overhead: DE, sorting, crowding, metrics).
 (b) ``reference``: what a CPU user would otherwise write: MuJoCo C (``mujoco.batch.Batch``, the
-    faster of MuJoCo's two batched APIs here) stepping the same tuned model for the same
+    faster of MuJoCo's two batched APIs here) stepping the same model (the env's solver settings) for the same
     population on all cores, ``frame_skip`` physics steps per call, the env's own observation
     from the batch's fields, and the same 2×64 tanh MLP (the generation's parameters) evaluated
     in numpy between control steps.

@@ -11,7 +11,7 @@ _REGISTRY: Dict[str, Callable[..., Env]] = {}
 
 # Options of the MP-MuJoCo envs' physics (``MujocoEnv.__init__``; tests/test_env_options.py
 # checks they match): a pure-JAX env given one says it takes none rather than "unknown key".
-PHYSICS_OPTIONS: Tuple[str, ...] = ("solver_options", "backend", "nthread", "native_call")
+PHYSICS_OPTIONS: Tuple[str, ...] = ("solver_options", "backend", "nthread", "native_call", "solver_preset")
 
 
 def register(name: str, factory: Callable[..., Env]) -> None:
@@ -87,6 +87,28 @@ def check_options(name: str, given) -> None:
     )
 
 
+def recorded_options(name: str, options, solver=None) -> dict:
+    """The options that rebuild a recorded run's env: ``options`` with an MP-MuJoCo env's
+    ``solver_preset`` made explicit, so that changing the default preset does not change a
+    replayed run's physics.
+
+    Args:
+        name: the env's name.
+        options: the run's ``config.env_options``.
+        solver: the run's solver record (``results.json``'s ``problem.solver``), or ``None`` for
+            a run recorded before presets existed (issue 16), whose physics was the env's
+            ``"fast"`` settings, or the XML's with the fields of ``solver_options`` where given.
+    """
+    options = dict(options or {})
+    if name not in MUJOCO_ENVS or "solver_preset" in options:
+        return options
+    if isinstance(solver, dict) and "preset" in solver:
+        preset = solver["preset"]
+    else:
+        preset = "fast" if options.get("solver_options") is None else "xml"
+    return {**options, "solver_preset": preset}
+
+
 def _unknown_name(name: str) -> None:
     raise option_error(f"config.env: got {name!r}; allowed: {', '.join(registered_names())}")
 
@@ -123,4 +145,5 @@ MUJOCO_ENVS = tuple(_MUJOCO)
 for _name, _module in _MUJOCO.items():
     register(_name, _Lazy(_module))
 
-__all__ = ["Env", "ObjectiveSpec", "State", "check_options", "make", "options_of", "register", "registered_names"]
+__all__ = ["Env", "ObjectiveSpec", "State", "check_options", "make", "options_of", "recorded_options", "register",
+           "registered_names"]

@@ -53,8 +53,9 @@ class HalfCheetah(MujocoEnv):
     name = "mp_halfcheetah"
     xml = "half_cheetah.xml"
     frame_skip = 5
-    # Throughput settings (CPU): see docs/envs.md (solver table), docs/fidelity.md §3 and the fidelity test.
-    default_solver_options = {"iterations": 3, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 3, "ls_iterations": 4}}
     alpha = 0.1
     party_names = ("efficiency", "safety")
     objectives = (
@@ -90,5 +91,6 @@ class HalfCheetah(MujocoEnv):
 
 
 def make(**options) -> HalfCheetah:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return HalfCheetah(**options)

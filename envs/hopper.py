@@ -90,8 +90,9 @@ class Hopper(MujocoEnv):
     name = "mp_hopper"
     xml = "hopper.xml"
     frame_skip = 4
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 3, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 3, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)
     alpha = 1e-3
     party_names = ("efficiency", "safety")
@@ -117,5 +118,6 @@ class Hopper(MujocoEnv):
 
 
 def make(**options) -> Hopper:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Hopper(**options)

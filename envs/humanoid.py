@@ -92,8 +92,9 @@ class Humanoid(MujocoEnv):
     name = "mp_humanoid"
     xml = "humanoid.xml"
     frame_skip = 5
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 2, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 2, "ls_iterations": 4}}
     reset_noise = (1e-2, 1e-2)
     alpha = 0.1
     healthy_reward = 5.0
@@ -130,5 +131,6 @@ class Humanoid(MujocoEnv):
 
 
 def make(**options) -> Humanoid:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Humanoid(**options)

@@ -10,8 +10,11 @@ Actions: the policy's ``[-1, 1]`` output is mapped linearly onto each actuator's
 (and clipped to it), so ``−α‖a‖²`` is in actuator units. One env step = ``frame_skip`` physics
 steps (v4), run as a ``lax.scan`` (compiles once, not ``frame_skip`` times).
 
-Solver settings: ``solver_options`` (per env, chosen for throughput on CPU) override the XML's
-``<option>``; pass ``solver_options={}`` to an env's factory to get the XML defaults. Each field
+Solver settings (docs/envs.md, docs/fidelity.md §3): ``solver_preset`` picks the env's
+``mjOption`` overrides, ``"faithful"`` (default: measured so that MJX tracks MuJoCo C with the
+same model, ``benchmarks/fidelity.py``), ``"fast"`` (throughput-tuned, fewer solver iterations;
+what every run before issue 16 used) or ``"xml"`` (the XML's own ``<option>``), and
+``solver_options`` overrides single fields on top. Both backends load the same model. Each field
 is range-checked before the model loads (``solver_option_values``; enums by name or value, only
 those MJX supports).
 
@@ -55,6 +58,8 @@ LOCOMOTION_DEFAULTS = {"policy": "mlp", "obs_norm": True, "variation": "de", "F"
 # the earlier measured table; both rounded outward on a grid of 1/10 of the leading digit of
 # high - low, and a cost's high is 0. Values and sources: docs/envs.md.
 NORMALISATION = "benchmarks/normalisation.py"
+# Named solver settings (``MujocoEnv.solver_presets``; "xml" applies no override).
+SOLVER_PRESETS = ("faithful", "fast", "xml")
 SOLVER_FIELDS = ("iterations", "ls_iterations", "timestep", "solver", "cone", "integrator", "tolerance", "ls_tolerance")
 # The enum fields of SOLVER_FIELDS: (MuJoCo enum, name prefix, MJX's enum of the values it
 # supports; every env builds its MJX model, whatever its backend, so only those are allowed).
@@ -137,6 +142,35 @@ def solver_option_values(solver_options: Any) -> Dict[str, Any]:
     return {k: _solver_value(k, v) for k, v in solver_options.items()}
 
 
+def resolve_solver_options(presets: Dict[str, Dict[str, Any]], solver_preset: Any,
+                           solver_options: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """The ``mjOption`` overrides an env applies: the fields of preset ``solver_preset`` (from
+    ``presets``; ``"xml"`` has none), then those of ``solver_options`` on top.
+
+    Raises:
+        ConfigError: an unknown preset, or a bad ``solver_options`` (``solver_option_values``).
+    """
+    if not isinstance(solver_preset, str) or solver_preset not in SOLVER_PRESETS:
+        raise bad_option("solver_preset", solver_preset,
+                         "faithful (default: MJX tracks MuJoCo C), fast (throughput-tuned), xml (the XML's <option>)")
+    extra = {} if solver_options is None else solver_option_values(solver_options)
+    base = {} if solver_preset == "xml" else solver_option_values(presets[solver_preset])
+    return {**base, **extra}
+
+
+def solver_settings(model: "mujoco.MjModel") -> Dict[str, Any]:
+    """The solver fields of ``model.opt`` (SOLVER_FIELDS and ``disableflags``; enums by name)."""
+    out = {}
+    for key in SOLVER_FIELDS + ("disableflags",):
+        value = getattr(model.opt, key)
+        if key in _SOLVER_ENUMS:
+            enum, prefix, _ = _SOLVER_ENUMS[key]
+            out[key] = enum(int(value)).name.removeprefix(prefix)
+        else:
+            out[key] = float(value) if isinstance(value, float) else int(value)
+    return out
+
+
 def brax_asset(name: str) -> str:
     """Path of a Gym-style XML model shipped inside the installed ``brax`` package."""
     spec = importlib.util.find_spec("brax")
@@ -214,7 +248,8 @@ class MujocoEnv(Env):
     Class attributes:
         xml: brax asset file name.
         frame_skip: physics steps per control step (v4).
-        default_solver_options: throughput-tuned ``mjOption`` overrides.
+        solver_presets: ``{"faithful": {...}, "fast": {...}}``, the ``mjOption`` overrides of
+            each named preset (measured: the env module's docstring, docs/fidelity.md §3).
         reset_noise: ``(qpos_scale, qvel_scale)`` of the v4 uniform reset noise.
         alpha: energy scale α of ``−α‖a‖²``.
         physics_fields: the ``Physics`` fields ``observe``/``terms``/``initial_info`` read
@@ -223,7 +258,7 @@ class MujocoEnv(Env):
             a sensor for it, see ``load_model``).
 
     Args:
-        solver_options: ``mjOption`` overrides (default: the env's throughput settings).
+        solver_options: ``mjOption`` fields set on top of the preset's (default: none).
         backend: ``"mjx"`` or ``"mujoco"``.
         nthread: MuJoCo C threads for ``backend="mujoco"`` (default: all cores), shared by the
             devices a rollout is split over.
@@ -232,11 +267,12 @@ class MujocoEnv(Env):
             loop), ``"callback"`` (``jax.pure_callback``), or ``"auto"`` (default: the FFI where
             it builds and jax runs on CPU, else the callback with a warning). Results are
             bitwise the same.
+        solver_preset: ``"faithful"`` (default), ``"fast"`` or ``"xml"`` (see ``solver_presets``).
     """
 
     xml: str = ""
     frame_skip: int = 5
-    default_solver_options: Dict[str, Any] = {}
+    solver_presets: Dict[str, Dict[str, Any]] = {"faithful": {}, "fast": {}}
     reset_noise = (0.1, 0.1)
     alpha: float = 1.0
     default_horizon = 1000
@@ -246,7 +282,7 @@ class MujocoEnv(Env):
     recommended = LOCOMOTION_DEFAULTS
 
     def __init__(self, solver_options: Optional[Dict[str, Any]] = None, backend: str = "mjx",
-                 nthread: Optional[int] = None, native_call: str = "auto"):
+                 nthread: Optional[int] = None, native_call: str = "auto", solver_preset: str = "faithful"):
         from envs.mujoco_native import CALLS
 
         if not isinstance(backend, str) or backend not in BACKENDS:
@@ -255,12 +291,13 @@ class MujocoEnv(Env):
             raise bad_option("native_call", native_call, ", ".join(CALLS))
         if nthread is not None and (isinstance(nthread, bool) or not isinstance(nthread, int) or nthread < 1):
             raise bad_option("nthread", nthread, "None (all cores) or an integer >= 1")
-        if solver_options is not None:
-            solver_option_values(solver_options)  # before anything loads: a dict of valid fields
-        opts = dict(self.default_solver_options if solver_options is None else solver_options)
-        self.solver_options = opts
+        # Before anything loads: a known preset and a dict of valid fields.
+        opts = resolve_solver_options(self.solver_presets, solver_preset, solver_options)
+        self.solver_preset, self.solver_options = solver_preset, opts
         self.backend = backend
         self.mj_model = load_model(self.xml, opts)
+        # What results record (``problem.info["solver"]``): the preset and every resolved field.
+        self.solver_settings = {"preset": solver_preset, **solver_settings(self.mj_model)}
         self.mjx_model = mjx.put_model(self.mj_model)
         # MJX's per-member factorisations without LAPACK: see envs/mjx_unroll.py.
         self._mjx_step = unroll_small_ops(functools.partial(mjx.step, self.mjx_model))
@@ -344,7 +381,7 @@ class MujocoEnv(Env):
         """``frame_skip`` physics steps under ``ctrl`` on the env's backend."""
         if self.native is not None:
             return self.native.step(data, ctrl)
-        data = data.replace(ctrl=ctrl)
+        data = data.replace(ctrl=ctrl.astype(data.ctrl.dtype))  # float64 under jax.enable_x64
 
         def body(d, _):
             return self._mjx_step(d), None

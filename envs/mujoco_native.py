@@ -112,7 +112,7 @@ class NativeStepper:
     they hold no GIL and can run on several devices at once.
 
     Args:
-        model: the env's (tuned) ``MjModel``; with ``rne_postconstraint``, one whose sensors make
+        model: the env's ``MjModel`` (its solver settings); with ``rne_postconstraint``, one whose sensors make
             MuJoCo fill ``cfrc_ext`` (``load_model(..., rne_sensor=True)``).
         frame_skip: physics steps per control step.
         fields: the ``Physics`` fields to return after each step.

@@ -94,8 +94,9 @@ class Pusher(MujocoEnv):
     name = "mp_pusher"
     xml = "pusher.xml"
     frame_skip = 5
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 2, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 2, "ls_iterations": 4}}
     physics_fields = ("qpos", "qvel", "xpos")
     reset_noise = (0.0, 5e-3)
     alpha = 0.1
@@ -148,5 +149,6 @@ class Pusher(MujocoEnv):
 
 
 def make(**options) -> Pusher:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Pusher(**options)

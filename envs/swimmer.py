@@ -72,8 +72,9 @@ class Swimmer(MujocoEnv):
     name = "mp_swimmer"
     xml = "swimmer.xml"
     frame_skip = 4
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 2, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 2, "ls_iterations": 4}}
     reset_noise = (0.1, 0.1)
     alpha = 1e-4
     party_names = ("efficiency", "safety")
@@ -99,5 +100,6 @@ class Swimmer(MujocoEnv):
 
 
 def make(**options) -> Swimmer:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Swimmer(**options)

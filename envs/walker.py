@@ -86,8 +86,9 @@ class Walker(MujocoEnv):
     name = "mp_walker"
     xml = "walker2d.xml"
     frame_skip = 4
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 4, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 4, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)
     alpha = 1e-3
     party_names = ("efficiency", "safety")
@@ -126,5 +127,6 @@ class Walker(MujocoEnv):
 
 
 def make(**options) -> Walker:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Walker(**options)

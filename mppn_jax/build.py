@@ -101,4 +101,6 @@ def build_problem(config: Config) -> Problem:
         policy=config.policy,
     )
     problem.info["recommended"] = dict(getattr(env, "recommended", {}))
+    if getattr(env, "solver_settings", None) is not None:  # MP-MuJoCo: results.json's problem.solver
+        problem.info["solver"] = dict(env.solver_settings)
     return problem

@@ -97,6 +97,10 @@ def load_run(run: Union[str, Any]) -> RunData:
         arrays = {"front": (run.front_objectives, run.front_params, fn.get("mean"), fn.get("std")),
                   "archive": (run.archive_objectives, run.archive_params, an.get("mean"), an.get("std"))}
         cons = np.asarray(run.consensus_indices, np.int64)
+    # The physics the run used, explicit: a policy file replays it whatever the default preset.
+    import envs
+
+    cfg = {**cfg, "env_options": envs.recorded_options(cfg["env"], cfg.get("env_options"), prob.get("solver"))}
     sets = {}
     for name, (f, p, m, s) in arrays.items():
         sets[name] = {"objectives": np.asarray(f, np.float64), "params": np.asarray(p), "mean": m, "std": s}

@@ -86,6 +86,7 @@ class Result:
                 "hv_units": "raw" if p.report_raw_units else "normalised",
                 "num_params": p.num_params,
                 **{k: v for k, v in p.info.items() if isinstance(v, (int, float, str))},
+                **({"solver": p.info["solver"]} if "solver" in p.info else {}),  # MP-MuJoCo solver settings
             },
             "final": _jsonable(self.final),
             "history": _jsonable(self.history),

@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 import re
 
+import numpy as np
 import pytest
 
 import envs
@@ -45,7 +46,8 @@ def _error(config: Config) -> str:
     ("mp_cargorobot", {"speed": 1},
      "config.env_options: unknown key 'speed' for mp_cargorobot; allowed: none (mp_cargorobot takes no options)"),
     ("mp_halfcheetah", {"bakend": "mujoco"},
-     "config.env_options: unknown key 'bakend' for mp_halfcheetah; allowed: solver_options, backend, nthread, native_call"),
+     "config.env_options: unknown key 'bakend' for mp_halfcheetah; allowed: solver_options, backend, nthread, "
+     "native_call, solver_preset"),
 ])
 def test_unknown_key_lists_the_allowed_ones(env, options, expected):
     assert _error(Config(env=env, env_options=options)) == expected
@@ -93,6 +95,12 @@ def test_options_are_the_factory_signatures():
     ("mp_hopper", {"nthread": 1.5}, "config.env_options.nthread: got 1.5; allowed: None (all cores) or an integer >= 1"),
     ("mp_swimmer", {"native_call": "ctypes"},
      "config.env_options.native_call: got 'ctypes'; allowed: auto, ffi, callback"),
+    ("mp_walker", {"solver_preset": "tuned"},
+     "config.env_options.solver_preset: got 'tuned'; allowed: faithful (default: MJX tracks MuJoCo C), fast "
+     "(throughput-tuned), xml (the XML's <option>)"),
+    ("mp_pusher", {"solver_preset": None}, "config.env_options.solver_preset: got None; allowed: faithful"),
+    ("mp_pusher", {"solver_preset": "fast", "solver_options": {"iterations": 0}},
+     "config.env_options.solver_options.iterations: got 0; allowed: an integer >= 1"),
 ])
 def test_option_values_are_range_checked(env, options, expected):
     assert _error(Config(env=env, env_options=options)).startswith(expected)
@@ -130,6 +138,77 @@ def test_valid_solver_options_apply_by_name_or_value():
     opt = model.opt
     assert (opt.iterations, opt.ls_iterations, opt.timestep, opt.tolerance) == (2, 3, 0.005, 0.0)
     assert (opt.solver, opt.cone, opt.integrator) == (2, 1, 1) and opt.disableflags & 2
+
+
+# ---- solver presets ------------------------------------------------------------------------
+SOLVER_KEYS = ("iterations", "ls_iterations", "tolerance", "ls_tolerance", "timestep", "solver", "cone", "integrator",
+               "disableflags")
+# The settings every MP-MuJoCo run used before issue 16 (and the committed grid): the "fast" preset.
+FAST = {"mp_halfcheetah": (3, 4), "mp_hopper": (3, 4), "mp_walker": (4, 4), "mp_swimmer": (2, 4),
+        "mp_pusher": (2, 4), "mp_humanoid": (2, 4)}
+
+
+@pytest.mark.parametrize("name", envs.MUJOCO_ENVS)
+def test_solver_presets_resolve_over_the_xml(name):
+    """"xml" is the file's own settings (MuJoCo loading the file is the oracle); "fast" the
+    pre-issue-16 iteration counts over them; "faithful" (the default) is never below the XML's
+    (as many iterations or more, no looser tolerance); ``solver_options`` set single fields on
+    top of any preset; the ``mujoco`` backend loads the same settings."""
+    import mujoco
+
+    from envs.mujoco_base import brax_asset
+
+    got = envs.make(name, solver_preset="xml")
+    xml = mujoco.MjModel.from_xml_path(brax_asset(got.xml)).opt
+    assert all(np.all(getattr(got.mj_model.opt, k) == getattr(xml, k)) for k in SOLVER_KEYS)
+    opt = lambda **o: envs.make(name, **o).mj_model.opt  # noqa: E731
+    fast = opt(solver_preset="fast")
+    assert (fast.iterations, fast.ls_iterations) == FAST[name]
+    assert (fast.tolerance, fast.timestep, fast.solver) == (xml.tolerance, xml.timestep, xml.solver)
+    default = opt()
+    assert default.iterations >= xml.iterations and default.ls_iterations >= xml.ls_iterations
+    assert default.tolerance <= xml.tolerance and default.ls_tolerance <= xml.ls_tolerance
+    assert (default.timestep, default.solver, default.cone, default.integrator) == \
+           (xml.timestep, xml.solver, xml.cone, xml.integrator)
+    over = opt(solver_preset="fast", solver_options={"iterations": 7})
+    assert (over.iterations, over.ls_iterations) == (7, FAST[name][1])
+    native = envs.make(name, solver_preset="fast", backend="mujoco", nthread=1, native_call="callback").native.model
+    assert (native.opt.iterations, native.opt.ls_iterations) == FAST[name]
+
+
+def test_results_record_the_resolved_solver_settings():
+    """``problem.info["solver"]`` (results.json's ``problem.solver``) holds the preset and the
+    model's own fields; a run recorded without it (before presets) replays on "fast"."""
+    problem = build_problem(Config(env="mp_swimmer", env_options={"solver_preset": "fast",
+                                                                   "solver_options": {"tolerance": 1e-6}}))
+    solver = problem.info["solver"]
+    assert solver["preset"] == "fast" and (solver["iterations"], solver["ls_iterations"]) == FAST["mp_swimmer"]
+    assert solver["tolerance"] == 1e-6 and solver["solver"] == "NEWTON" and solver["ls_iterations"] == 4
+    assert build_problem(Config(env="mp_swimmer")).info["solver"]["preset"] == "faithful"
+    assert "solver" not in build_problem(Config(env="mp_cargorobot")).info
+    assert envs.recorded_options("mp_hopper", {"backend": "mujoco"}) == {"backend": "mujoco", "solver_preset": "fast"}
+    assert envs.recorded_options("mp_hopper", {"solver_options": {}}) == {"solver_options": {}, "solver_preset": "xml"}
+    assert envs.recorded_options("mp_hopper", {}, {"preset": "faithful"}) == {"solver_preset": "faithful"}
+    assert envs.recorded_options("mp_hopper", {"solver_preset": "xml"}) == {"solver_preset": "xml"}
+    assert envs.recorded_options("mp_ftn", {"depth": 5}) == {"depth": 5}
+
+
+def test_pick_pins_the_runs_solver_preset(tmp_path):
+    """A run folder's env options, as ``pick`` reads them for policy files, name the preset the
+    run stepped: its ``problem.solver`` record, or "fast" for a run recorded before presets."""
+    import json
+
+    from mppn_jax.pick import load_run
+
+    names = ["forward_speed", "vertical_speed", "pitch", "energy"]
+    z = dict(objectives=np.zeros((2, 4)), params=np.zeros((2, 3)), archive_objectives=np.zeros((2, 4)),
+             archive_params=np.zeros((2, 3)), consensus_indices=np.array([0]))
+    np.savez(tmp_path / "front.npz", **z)
+    config = Config(env="mp_hopper", env_options={"backend": "mujoco"}).to_dict()
+    for problem, preset in (({"objective_names": names}, "fast"),
+                            ({"objective_names": names, "solver": {"preset": "faithful", "iterations": 4}}, "faithful")):
+        (tmp_path / "results.json").write_text(json.dumps({"config": config, "problem": problem}))
+        assert load_run(str(tmp_path)).config["env_options"] == {"backend": "mujoco", "solver_preset": preset}
 
 
 # ---- horizon ----------------------------------------------------------------------------------

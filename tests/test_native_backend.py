@@ -17,10 +17,11 @@ import pytest
 
 import envs
 from mppn_jax import Config, evolve
+from envs.mujoco_base import brax_asset
 from envs.mujoco_native import _slice
 from mppn_jax.config import ConfigError
 
-ENV = "mp_halfcheetah"  # contacts + iterations = 2: the solver's warm start matters
+ENV = "mp_halfcheetah"  # contacts, a truncated solver (4 iterations): the warm start matters
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +118,11 @@ def test_tiny_evolve_same_seed_same_result():
     np.testing.assert_array_equal(a.history["mphv"], b.history["mphv"])
     c = evolve(Config(**{**TINY, "seed": 1}))
     assert not np.array_equal(a.fitness, c.fitness)
+    # results.json records the solver settings the run stepped (the default preset's, the XML's).
+    solver = a.to_json()["problem"]["solver"]
+    xml = mujoco.MjModel.from_xml_path(brax_asset(envs.make(ENV, solver_preset="xml").xml)).opt
+    assert solver["preset"] == "faithful" and (solver["iterations"], solver["ls_iterations"]) == \
+        (xml.iterations, xml.ls_iterations)
 
 
 @pytest.mark.parametrize("options, needle", [
@@ -137,7 +143,7 @@ def test_rne_sensor_model_keeps_the_physics_and_fills_cfrc_ext():
     from envs.humanoid import Humanoid
     from envs.mujoco_base import load_model
 
-    opts = Humanoid.default_solver_options
+    opts = Humanoid.solver_presets["fast"]  # fewest iterations: contacts resolved least, the hardest case
     plain, probed = load_model(Humanoid.xml, opts), load_model(Humanoid.xml, opts, rne_sensor=True)
     assert plain.nsensor == 0 and probed.nsensor == 1
     a, b = mujoco.MjData(plain), mujoco.MjData(probed)

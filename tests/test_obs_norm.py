@@ -137,7 +137,8 @@ def test_resume_with_obs_norm_is_identical(tmp_path):
 
 # Population and fitness of three runs at commit 75f24fc, before observation normalisation,
 # the linear policy and the variation field existed (one XLA device). The same configs with
-# the paper settings and obs_norm=False must give the same bits.
+# the paper settings and obs_norm=False must give the same bits (MP-HalfCheetah with the solver
+# settings it then had, now the "fast" preset).
 GOLDEN = {
     "cargo_mppn": (dict(env="mp_cargorobot", population_size=8, generations=4, hidden_sizes=(8,), archive_size=16,
                         seed=5),
@@ -145,8 +146,8 @@ GOLDEN = {
     "cargo_nsga2": (dict(env="mp_cargorobot", algorithm="nsga2", population_size=8, generations=4, hidden_sizes=(8,),
                          archive_size=16, seed=5),
                     'f0ecff55f4b62d5d69fcd1cef57269d62a1f9561856dfc9f4d7ac53588410dfb'),
-    "hc_mujoco_mppn": (dict(env="mp_halfcheetah", env_options={"backend": "mujoco"}, population_size=8, generations=2,
-                            horizon=10, hidden_sizes=(8,), archive_size=16, seed=2),
+    "hc_mujoco_mppn": (dict(env="mp_halfcheetah", env_options={"backend": "mujoco", "solver_preset": "fast"},
+                            population_size=8, generations=2, horizon=10, hidden_sizes=(8,), archive_size=16, seed=2),
                        'e139aa6c08b00b4379278060c909e8ee659e7b374d4bb3b63101babe8f034942'),
 }
 
