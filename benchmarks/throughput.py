@@ -97,8 +97,10 @@ def replay_limit(native, log) -> float:
     return n * horizon / (time.perf_counter() - t0)
 
 
-def measure_jax(name, p, horizon, reps, backend="mjx", threads=None):
+def measure_jax(name, p, horizon, reps, backend="mjx", threads=None, solver_preset=None):
     options = {"backend": backend} if backend == "mjx" else {"backend": backend, "nthread": threads}
+    if solver_preset is not None:  # else the env's default ("faithful")
+        options["solver_preset"] = solver_preset
     env = envs.make(name, **options)
     problem = env_problem(env, horizon=horizon)
     config = Config(env=name, env_options=options, population_size=p, horizon=horizon, generations=1, progress=False)
@@ -246,6 +248,8 @@ def main(argv=None):
     ap.add_argument("--backends", nargs="+", choices=("mjx", "mujoco"), default=["mjx", "mujoco"])
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--solver-preset", choices=("faithful", "fast", "xml"),
+                    help="the MuJoCo envs' solver settings (default: the env's, faithful; tables before issue 16: fast)")
     ap.add_argument("--out", help="also write the JSON here")
     ap.add_argument("--table", nargs="+", metavar="JSON", help="only print a markdown table of these result files")
     args = ap.parse_args(argv)
@@ -255,7 +259,8 @@ def main(argv=None):
     records = []
     for name in args.envs:
         for p in args.population_sizes:
-            measured = [(b, measure_jax(name, p, args.horizon, args.reps, b, args.threads)) for b in args.backends]
+            measured = [(b, measure_jax(name, p, args.horizon, args.reps, b, args.threads, args.solver_preset))
+                        for b in args.backends]
             env, problem, state, _ = measured[0][1]
             refs = measure_reference(env, problem, state.population, p, args.horizon, args.threads)
             ref = refs["reference_batch"]
@@ -264,7 +269,7 @@ def main(argv=None):
                 records.append({
                     "env": name, "population_size": p, "horizon": args.horizon, "backend": backend,
                     "devices": uses_devices(prob), **a,
-                    "solver_options": env.solver_options,
+                    "solver_preset": env.solver_preset, "solver_options": env.solver_options,
                     "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
                     **{f"{k}_env_steps_per_s": v for k, v in refs.items()},
                     "ratio_to_reference": a["env_steps_per_s"] / ref, "ratio_to_limit": a["env_steps_per_s"] / limit,
