@@ -9,7 +9,7 @@ from envs.mujoco_base import physics_from_mujoco
 
 
 def c_rollout(env, qpos0, qvel0, actions):
-    """Step the env's (tuned) MjModel in MuJoCo C from the given state with the given actions.
+    """Step the env's MjModel (its solver settings) in MuJoCo C from the given state with the given actions.
 
     Returns:
         ``(qpos (T, nq), qvel (T, nv), terms {name: (T,)})`` after each control step.
