@@ -17,7 +17,15 @@ safety   ``height_deviation``  ``−|z_torso − z_torso,init|``, the initial he
                                as the target (eq. 15)
 =======  ====================  ===========================================================
 
-Solver settings (``default_solver_options``): Newton with ``iterations = 3``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 4``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). MJX and C part by step 20 on the same episodes with either preset: float32
+rounding, grown by the env's chaos (C against itself from a 1e-7 change of qpos parts as often),
+not the solver (MJX in float64 equals C to 4e-12 there). The ``"fast"`` preset, the settings of
+every run before issue 16 (the committed grid included), and how it was chosen:
+
+Fast preset: Newton with ``iterations = 3``,
 ``ls_iterations = 4`` (XML: 4 and 50). The issue's first probe used ``iterations = 1``; at
 T = 1000 that diverges for some random MLP policies (1 of 64 went NaN, others reached torso
 heights 500 m and |v_x| ≈ 9). Earlier stops used ``iterations = 2``, chosen from one 20-step

@@ -30,7 +30,13 @@ safety   ``energy``          ``−α ‖a‖²`` in actuator units with ``α = 1
                              with the table below) (eq. 19)
 =======  ==================  =============================================================
 
-Solver settings: ``{"iterations": 3, "ls_iterations": 4}`` (XML: ``iterations = 4``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 4``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
+committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 3, "ls_iterations": 4}`` (XML: ``iterations = 4``,
 ``ls_iterations = 50``; Newton, pyramidal cone, Euler). ``iterations = 1`` (MP-HalfCheetah's
 choice) moved the trajectory visibly (tuned vs XML default in MuJoCo C, 20 random control
 steps: max ``|Δqpos|`` 7e-2 on the test key, up to 8e-2 over 8 seeds, 0.35 over 100 steps),

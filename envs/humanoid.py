@@ -40,7 +40,14 @@ in its contacts: only the two feet collide (with the floor, ``condim = 3``), and
 tendons. So ``contact_force`` measures the foot–floor forces only, and a fallen humanoid's
 body sinks through the floor, resting on its feet (healthy term 0 from then on, as in v4).
 
-Solver settings: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 8``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 8``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 13
+of 20 by step 20 (the chaos floor is 1e-5 in qpos). The ``"fast"`` preset, the settings of every
+run before issue 16 (the committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 8``,
 ``ls_iterations = 50``), Newton, pyramidal cone, Euler with implicit joint damping (kept: brax's
 MJX humanoid disables it, ``mjDSBL_EULERDAMP``, and uses ``iterations = 1``; measured below).
 Measured (one-off script, key 0, 20 uniform-random control steps as in

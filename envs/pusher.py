@@ -35,7 +35,13 @@ Distances read the state after the step (v4 reads them before it: one step's lag
 for episode means). The object body sits 4.8 cm above the goal body in the XML (as in v4), so
 ``object_goal_distance ≤ −0.048`` even with the object on the goal.
 
-Solver settings: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 20``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 20``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
+committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 20``,
 ``ls_iterations = 50``), Newton, pyramidal cone, Euler. Measured (one-off script, key 0, 20
 uniform-random control steps as in ``tests/test_mujoco_envs.py``): MJX (float32) vs MuJoCo C
 (float64, same tuned settings) max error qpos 6.5e-7, qvel 1.9e-5, terms 1.8e-6 (tolerances

@@ -24,7 +24,13 @@ safety   ``angular_speed``   ``−|ω|``, ``ω = qvel[2]`` after the step: the y
                              ``rot`` hinge, i.e. the front body's angular velocity (eq. 27)
 =======  ==================  =============================================================
 
-Solver settings: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 8``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 8``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
+committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 8``,
 ``ls_iterations = 50``; Newton, pyramidal cone, Euler). The only constraints are the two joint
 limits (±100°); with 1 iteration the trajectory departs from the XML default once a limit is
 hit (MuJoCo C, 8 seeds x 200 random control steps: max ``|Δqpos|`` 0.22; 0 over 20 steps), with

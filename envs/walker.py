@@ -32,7 +32,14 @@ safety   ``pitch``                  ``−|θ|``, ``θ = qpos[2]`` (the ``rooty``
                                     inclination, eq. 23), wrapped to ``(−π, π]``
 =======  =========================  ======================================================
 
-Solver settings: ``{"iterations": 4, "ls_iterations": 4}`` (XML: ``iterations = 4``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 4``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 2
+of 20 by step 20 (a truncated line search; the chaos floor is 2e-6). The ``"fast"`` preset, the
+settings of every run before issue 16 (the committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 4, "ls_iterations": 4}`` (XML: ``iterations = 4``,
 ``ls_iterations = 50``; Newton, pyramidal cone, Euler). Fewer iterations change the walker's
 dynamics (tuned vs XML default in MuJoCo C, 20 random control steps, 8 seeds: max ``|Δqpos|``
 1.05 with 1 iteration, 7e-2 with 3) and with 1 iteration MJX no longer tracks MuJoCo C
