@@ -30,7 +30,13 @@ safety   ``energy``          ``−α ‖a‖²`` in actuator units with ``α = 1
                              with the table below) (eq. 19)
 =======  ==================  =============================================================
 
-Solver settings: ``{"iterations": 3, "ls_iterations": 4}`` (XML: ``iterations = 4``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 4``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
+committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 3, "ls_iterations": 4}`` (XML: ``iterations = 4``,
 ``ls_iterations = 50``; Newton, pyramidal cone, Euler). ``iterations = 1`` (MP-HalfCheetah's
 choice) moved the trajectory visibly (tuned vs XML default in MuJoCo C, 20 random control
 steps: max ``|Δqpos|`` 7e-2 on the test key, up to 8e-2 over 8 seeds, 0.35 over 100 steps),
@@ -90,8 +96,9 @@ class Hopper(MujocoEnv):
     name = "mp_hopper"
     xml = "hopper.xml"
     frame_skip = 4
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 3, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 3, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)
     alpha = 1e-3
     party_names = ("efficiency", "safety")
@@ -117,5 +124,6 @@ class Hopper(MujocoEnv):
 
 
 def make(**options) -> Hopper:
-    """Options: ``solver_options``, ``backend`` (``auto`` | ``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``auto`` | ``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Hopper(**options)

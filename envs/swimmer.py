@@ -24,7 +24,13 @@ safety   ``angular_speed``   ``−|ω|``, ``ω = qvel[2]`` after the step: the y
                              ``rot`` hinge, i.e. the front body's angular velocity (eq. 27)
 =======  ==================  =============================================================
 
-Solver settings: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 8``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 8``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
+committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 8``,
 ``ls_iterations = 50``; Newton, pyramidal cone, Euler). The only constraints are the two joint
 limits (±100°); with 1 iteration the trajectory departs from the XML default once a limit is
 hit (MuJoCo C, 8 seeds x 200 random control steps: max ``|Δqpos|`` 0.22; 0 over 20 steps), with
@@ -72,8 +78,9 @@ class Swimmer(MujocoEnv):
     name = "mp_swimmer"
     xml = "swimmer.xml"
     frame_skip = 4
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 2, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 2, "ls_iterations": 4}}
     reset_noise = (0.1, 0.1)
     alpha = 1e-4
     party_names = ("efficiency", "safety")
@@ -99,5 +106,6 @@ class Swimmer(MujocoEnv):
 
 
 def make(**options) -> Swimmer:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``auto`` | ``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Swimmer(**options)

@@ -32,7 +32,14 @@ safety   ``pitch``                  ``−|θ|``, ``θ = qpos[2]`` (the ``rooty``
                                     inclination, eq. 23), wrapped to ``(−π, π]``
 =======  =========================  ======================================================
 
-Solver settings: ``{"iterations": 4, "ls_iterations": 4}`` (XML: ``iterations = 4``,
+Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
+(``iterations = 4``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
+§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
+the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 2
+of 20 by step 20 (a truncated line search; the chaos floor is 2e-6). The ``"fast"`` preset, the
+settings of every run before issue 16 (the committed grid included), and how it was chosen:
+
+Fast preset: ``{"iterations": 4, "ls_iterations": 4}`` (XML: ``iterations = 4``,
 ``ls_iterations = 50``; Newton, pyramidal cone, Euler). Fewer iterations change the walker's
 dynamics (tuned vs XML default in MuJoCo C, 20 random control steps, 8 seeds: max ``|Δqpos|``
 1.05 with 1 iteration, 7e-2 with 3) and with 1 iteration MJX no longer tracks MuJoCo C
@@ -86,8 +93,9 @@ class Walker(MujocoEnv):
     name = "mp_walker"
     xml = "walker2d.xml"
     frame_skip = 4
-    # Throughput settings (CPU): see the module docstring and the fidelity test.
-    default_solver_options = {"iterations": 4, "ls_iterations": 4}
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    solver_presets = {"faithful": {}, "fast": {"iterations": 4, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)
     alpha = 1e-3
     party_names = ("efficiency", "safety")
@@ -126,5 +134,6 @@ class Walker(MujocoEnv):
 
 
 def make(**options) -> Walker:
-    """Options: ``solver_options``, ``backend`` (``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
+    """Options: ``solver_preset`` (``faithful`` | ``fast`` | ``xml``), ``solver_options``, ``backend``
+    (``auto`` | ``mjx`` | ``mujoco``), ``nthread``, ``native_call``."""
     return Walker(**options)

@@ -63,14 +63,21 @@ def _env_key(config: Config) -> str:
 def resolve_defaults(config: Config) -> Config:
     """``config`` with its env-family fields (``policy``, ``obs_norm``, ``variation``, ``F``,
     ``CR``, ``sigma``) filled from the env's ``recommended`` settings where they are ``None``,
-    and an MP-MuJoCo env's ``backend`` (absent or ``"auto"``) replaced by the one it runs on:
-    results and checkpoints then name the physics, and a resume on another machine keeps it."""
+    and an MP-MuJoCo env's ``backend`` (absent or ``"auto"``) replaced by the one it runs on and
+    its ``solver_preset`` made explicit: results and checkpoints then name the physics, and a
+    resume on another machine, or after the default preset changes, keeps it."""
     env = make_env(config)
     if env is None:
         return config if config.is_resolved else config.with_defaults(None)
+    resolved = dict(config.env_options)
     backend = getattr(env, "backend", None)
-    if backend is not None and config.env_options.get("backend", "auto") == "auto":
-        config = config.replace(env_options={**config.env_options, "backend": backend})
+    if backend is not None and resolved.get("backend", "auto") == "auto":
+        resolved["backend"] = backend
+    preset = getattr(env, "solver_preset", None)
+    if preset is not None and "solver_preset" not in resolved:
+        resolved["solver_preset"] = preset
+    if resolved != config.env_options:
+        config = config.replace(env_options=resolved)
         _ENVS[_env_key(config)] = env  # the same env under its resolved options: built once
     return config if config.is_resolved else config.with_defaults(getattr(env, "recommended", None))
 
@@ -111,4 +118,6 @@ def build_problem(config: Config) -> Problem:
         policy=config.policy,
     )
     problem.info["recommended"] = dict(getattr(env, "recommended", {}))
+    if getattr(env, "solver_settings", None) is not None:  # MP-MuJoCo: results.json's problem.solver
+        problem.info["solver"] = dict(env.solver_settings)
     return problem

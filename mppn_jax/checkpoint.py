@@ -131,6 +131,10 @@ def read_header(path: str) -> Dict[str, Any]:
         raise CheckpointError(f"{what}: not an mppn-jax checkpoint (its config is not an object)")
     if header.get("format", FORMAT) != FORMAT:
         raise CheckpointError(f"{what}: format {header.get('format')!r}; allowed: {FORMAT!r}")
+    if isinstance(config.get("env"), str) and isinstance(config.get("env_options", {}), dict):
+        import envs  # an older checkpoint's physics made explicit (backend, solver preset)
+
+        config = {**config, "env_options": envs.recorded_options(config["env"], config.get("env_options"))}
     return {"config": config, "generation": generation, "versions": header.get("versions", {})}
 
 

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -71,6 +72,25 @@ def test_auto_backend_is_mujoco_c_on_cpu_and_results_name_it():
     assert resolve_defaults(Config(env="mp_cargorobot")).env_options == {}
     with pytest.raises(ConfigError, match=r"backend.*auto, mjx, mujoco"):
         envs.make("mp_hopper", backend="warp")
+
+
+def test_resolved_config_names_the_physics_and_old_checkpoints_keep_theirs(tmp_path):
+    """Configs record the solver preset as well as the backend; a checkpoint written before
+    either default changed (no ``backend``, no ``solver_preset``) reads back as what it ran on:
+    MJX with the "fast" settings, so a resume neither switches physics nor is refused."""
+    from mppn_jax import checkpoint as ckpt
+
+    assert resolve_defaults(Config(env="mp_hopper")).env_options == {"backend": "mujoco", "solver_preset": "faithful"}
+    fast = resolve_defaults(Config(env="mp_hopper", env_options={"solver_preset": "fast"}))
+    assert fast.env_options["solver_preset"] == "fast"
+    old = Config(env="mp_hopper", population_size=4, horizon=5, generations=1).to_dict()
+    assert old["env_options"] == {}
+    path = str(tmp_path / "checkpoint.npz")
+    np.savez(path, config_json=np.array(json.dumps(old)), loop_key=np.zeros(2, np.uint32),
+             **{"state/.generation": np.array(1)})
+    header = ckpt.read_header(path)
+    assert header["config"]["env_options"] == {"backend": "mjx", "solver_preset": "fast"}
+    assert resolve_defaults(Config.from_dict(header["config"])).env_options == header["config"]["env_options"]
 
 
 def test_compile_phases_are_shown_once(capsys):
