@@ -7,6 +7,10 @@ With no ``--env`` (and none in the config file) it runs the built-in demo: ``mpp
 MP-CargoRobot, sized to finish in about a minute on a 2-core CPU. With ``--resume CKPT`` the
 checkpoint's own config is the base instead, and ``--out`` defaults to the checkpoint's folder.
 
+Several processes (``--coordinator HOST:PORT --num-processes P --process-id I``, or
+``--distributed auto`` on a cluster; docs/scale.md) run one population: every process runs the
+same command, and process 0 writes the files and prints the summary.
+
 Exit codes: 0 done; 2 a bad value or file (one line on stderr, before anything compiles);
 130 / 143 stopped by SIGINT / SIGTERM (results and checkpoint of the generations done written).
 """
@@ -36,7 +40,7 @@ def _parse_option(text: str):
 def build_parser() -> argparse.ArgumentParser:
     import envs
     from mppn_jax.problems import TEST_PROBLEMS
-    from mppn_jax import algorithms
+    from mppn_jax import algorithms, distributed
 
     names = sorted(envs.registered_names()) + sorted(TEST_PROBLEMS)
     parser = argparse.ArgumentParser(prog="python -m mppn_jax", description="MPPN-MORL in JAX.")
@@ -92,6 +96,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--count-flops", action="store_true",
                      help="count the generation step's FLOPs into results.json (compiles the step once more)")
     run.add_argument("--out", metavar="DIR", help="output folder (required unless --resume)")
+    dist = run.add_argument_group("several processes (docs/scale.md): every process runs the same command with its "
+                                  "own --process-id; process 0 writes the files")
+    dist.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0 and a free port on it")
+    dist.add_argument("--num-processes", type=int, metavar="P", help="processes in the run")
+    dist.add_argument("--process-id", type=int, metavar="I", help="this process's rank, 0..P-1")
+    dist.add_argument("--distributed", choices=distributed.DETECTION,
+                      help="take the three from the cluster environment instead (auto: SLURM, Open MPI, ...)")
+    dist.add_argument("--heartbeat-timeout", type=int, default=100, metavar="S",
+                      help="seconds after which a silent process counts as dead and the others stop (default 100)")
     from mppn_jax import cli_policies, report
 
     cli_policies.add_parsers(sub)
@@ -210,11 +223,17 @@ def main(argv=None) -> int:
         return report.main(args)
     if args.out is None and args.resume is None:
         parser.error("the following arguments are required: --out (unless --resume)")
+    from mppn_jax import distributed
     from mppn_jax.config import ConfigError
     from mppn_jax.evolve import evolve
 
     out = args.out if args.out is not None else os.path.dirname(os.path.abspath(args.resume))
     try:
+        if args.heartbeat_timeout < 1:
+            raise ConfigError(f"--heartbeat-timeout: got {args.heartbeat_timeout}; allowed: an integer >= 1 (seconds)")
+        # Before anything starts JAX's backends (the config and the problem may make arrays).
+        distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed,
+                               heartbeat_timeout_s=args.heartbeat_timeout)
         config = config_from_args(args)
         result = evolve(config, resume=args.resume, out_dir=out, overwrite=args.overwrite)
     except ConfigError as e:
@@ -226,10 +245,13 @@ def main(argv=None) -> int:
     f = result.final
     if f.get("interrupted"):
         ckpt = os.path.join(out, "checkpoint.npz")
-        print(f"interrupted ({f['signal']}) after generation {f['generations']} of {result.config.generations}: "
-              f"results and checkpoint written to {out}; resume with: python -m mppn_jax run --resume {ckpt}",
-              file=sys.stderr)
+        if distributed.is_writer():
+            print(f"interrupted ({f['signal']}) after generation {f['generations']} of {result.config.generations}: "
+                  f"results and checkpoint written to {out}; resume with: python -m mppn_jax run --resume {ckpt}",
+                  file=sys.stderr)
         return 128 + int(getattr(signal, f["signal"]))
+    if not distributed.is_writer():
+        return 0
     print(summary(result))
     print(f"wrote {out}/results.json, history.csv, front.npz, checkpoint.npz, fronts.png, history.png, report.html"
           + (", tensorboard/" if result.config.tensorboard else ""))

@@ -59,20 +59,22 @@ def compiler_options():
 
 
 def replicated_sharding():
-    """A ``NamedSharding`` that keeps an array whole on every local device."""
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()), ("members",))
+    """A ``NamedSharding`` that keeps an array whole on every device, those of every process
+    (``jax.devices()``: one process's local devices unless ``jax.distributed`` joined several)."""
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("members",))
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
 
 def uses_devices(problem: Problem) -> int:
-    """Local devices a problem's generation step spans: all of them for env problems, whose
+    """Devices a problem's generation step spans: all of them, over every process, for env problems, whose
     rollouts are split over the devices (``rollout.env_problem`` sets ``info["shardable"]``),
     except where the evaluation cannot be split (the ``mujoco`` backend's ``pure_callback``
     fallback: a replicated state would make the other devices wait at a collective for the
     whole rollout, and XLA aborts waits longer than 40 s). Function problems keep one device:
     the engine does not split a user's function, so more devices would only repeat its work,
-    and ordered effects (``jax.debug.callback(..., ordered=True)``) cannot run on several."""
-    return jax.local_device_count() if problem.info.get("shardable", False) else 1
+    and ordered effects (``jax.debug.callback(..., ordered=True)``) cannot run on several
+    (under ``jax.distributed`` each process then runs the whole step on its first device)."""
+    return jax.device_count() if problem.info.get("shardable", False) else 1
 
 
 def make_chunk(step: Callable, length: int = CHUNK, sharding=None) -> Callable:
@@ -108,7 +110,7 @@ def make_chunk(step: Callable, length: int = CHUNK, sharding=None) -> Callable:
 
 
 class Jitted(NamedTuple):
-    """A problem's engine and its jitted functions (with several local devices their outputs
+    """A problem's engine and its jitted functions (with several devices their outputs
     are replicated; the rollouts inside are sharded)."""
 
     engine: Engine

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppn_jax import algorithms
+from mppn_jax import algorithms, distributed
 from mppn_jax import checkpoint as ckpt
 from mppn_jax.build import resolve_defaults
 from mppn_jax.compile import CHUNK, DEFAULT_CACHE, CompileCache, replicated_sharding, uses_devices
@@ -78,26 +78,25 @@ def evolve(
         ConfigError: a bad value, checkpoint or output folder (one line, before compiling).
     """
     cache = DEFAULT_CACHE if cache is None else cache
-    header = ckpt.read_header(resume) if resume is not None else None
-    if config is None:
-        if header is None:
-            raise ConfigError("config: got None; allowed: a Config, or None together with resume=CHECKPOINT")
-        config = Config.from_dict(header["config"])
-    if problem is None:
-        config = resolve_defaults(config)
-        problem = cache.problem(config)
-    else:
-        config = config.with_defaults(problem.info.get("recommended"))
-    static, knobs, eps_init = resolve(config, problem)
-    if header is not None:
-        check_resume(config, header, resume)
-    if out_dir:
-        check_out_dir(out_dir, resume, overwrite)
-    elif config.tensorboard:
-        raise ConfigError("config.tensorboard: got True without out_dir; allowed: False, or True with out_dir set")
+    processes = distributed.process_count()
+    writer = distributed.is_writer()  # process 0 writes the files (the only one in a plain run)
+    try:
+        config, problem, header, (static, knobs, eps_init) = _prepare(config, problem, resume, out_dir, overwrite,
+                                                                      cache, writer)
+        error = None
+    except ConfigError as e:
+        if processes == 1:
+            raise
+        error = e
+    if processes > 1:
+        # A check can fail on one process only (a checkpoint missing on its host): all stop,
+        # with the same line, rather than leave the others waiting in the first collective.
+        agreed = distributed.agree_on_error(None if error is None else str(error))
+        if agreed is not None:
+            raise error if error is not None and str(error) == agreed else ConfigError(agreed)
     fns = cache.jitted(static, problem)
     config_json = json.dumps(config.to_dict())
-    ckpt_path = os.path.join(out_dir, "checkpoint.npz") if out_dir else None
+    ckpt_path = os.path.join(out_dir, "checkpoint.npz") if out_dir and writer else None
     ver = versions()
 
     key_init, loop_key = jax.random.split(jax.random.PRNGKey(config.seed))
@@ -126,21 +125,25 @@ def evolve(
         step_flops, flops_compile_s = cache.step_flops(static, problem, state, loop_key, knobs)
 
     start = int(state.generation)
-    log = RunLog(out_dir, problem.party_names, _stacked(history), config.tensorboard) if out_dir else None
+    log = RunLog(out_dir, problem.party_names, _stacked(history), config.tensorboard) if out_dir and writer else None
     bar = None
-    if config.progress:
+    if config.progress and writer:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=config.generations, initial=min(start, config.generations), desc=problem.name, unit="gen",
                    mininterval=0.5)
     t_run = time.perf_counter()
-    done, chunks, per_gen_s = start, 0, None
+    done, chunks, per_gen_s, signum = start, 0, None, None
     stop = StopOnSignal()
     # The handlers stay in place while the results are written: after a first signal, a second
     # one meets the OS default and ends the process at once.
     with stop:
-        while done < config.generations and stop.signum is None:
-            n = _chunk_length(done, config, per_gen_s)
+        while done < config.generations:
+            n, signum = _chunk_length(done, config, per_gen_s), stop.signum
+            if processes > 1:
+                n, signum = _agree(n, signum)
+            if signum is not None:
+                break
             t_chunk = time.perf_counter()
             state, loop_key, buf = chunk(state, loop_key, knobs, np.int32(n))  # the state is donated
             rows = jax.device_get(buf)  # the one transfer per chunk (it waits for the chunk)
@@ -155,7 +158,7 @@ def evolve(
                 _show(bar, {k: v[n - 1] for k, v in rows.items()}, n, (done - start) / (time.perf_counter() - t_run))
             if ckpt_path and config.checkpoint_every and done % config.checkpoint_every == 0:
                 ckpt.save_checkpoint(ckpt_path, state, loop_key, _stacked(history), config_json, ver)
-        interrupted = stop.signum is not None and done < config.generations
+        interrupted = signum is not None and done < config.generations
         jax.block_until_ready(state)
         run_s = time.perf_counter() - t_run
         if bar is not None:
@@ -178,17 +181,53 @@ def evolve(
         front = cache.compiled("front", fns.front, static, problem, state, knobs)
         result = build_result(config, problem, static, knobs, front, state, hist, timing, step_flops)
         result.final["interrupted"] = bool(interrupted)
-        result.final["signal"] = signal.Signals(stop.signum).name if interrupted else None
-        if out_dir:
+        result.final["signal"] = signal.Signals(signum).name if interrupted else None
+        if out_dir and writer:
             result.save(out_dir)
     return result
+
+
+def _prepare(config, problem, resume, out_dir, overwrite, cache, writer):
+    """The checks and resolution ``evolve`` makes before anything compiles: ``(config, problem,
+    checkpoint header or None, (static, knobs, epsilon_init))``.
+
+    Raises:
+        ConfigError: a bad value, checkpoint or output folder (one line).
+    """
+    header = ckpt.read_header(resume) if resume is not None else None
+    if config is None:
+        if header is None:
+            raise ConfigError("config: got None; allowed: a Config, or None together with resume=CHECKPOINT")
+        config = Config.from_dict(header["config"])
+    if problem is None:
+        config = resolve_defaults(config)
+        problem = cache.problem(config)
+    else:
+        config = config.with_defaults(problem.info.get("recommended"))
+    resolved = resolve(config, problem)
+    if header is not None:
+        check_resume(config, header, resume)
+    if out_dir and writer:  # the other processes write nothing there
+        check_out_dir(out_dir, resume, overwrite)
+    elif config.tensorboard and not out_dir:
+        raise ConfigError("config.tensorboard: got True without out_dir; allowed: False, or True with out_dir set")
+    return config, problem, header, resolved
+
+
+def _agree(n: int, signum: Optional[int]):
+    """Across processes: process 0's chunk length (each process times its own chunks, and every
+    one must pass the same length to the same collective step) and the first signal any
+    process got (all stop at the same chunk boundary)."""
+    rows = distributed.gather(np.array([n, signum or 0], np.int64))  # (P, 2)
+    signals = [int(s) for s in rows[:, 1] if s]
+    return int(rows[0, 0]), (signals[0] if signals else None)
 
 
 def _phase(config: Config, text: str):
     """With ``config.progress``: a context manager printing ``text…`` to stderr before a long
     step and its seconds after it (XLA compiles of a MuJoCo generation take a minute on a CPU,
-    and nothing else prints meanwhile)."""
-    if not config.progress:
+    and nothing else prints meanwhile). Process 0 only: the others' lines would repeat it."""
+    if not config.progress or not distributed.is_writer():
         return None
 
     @contextlib.contextmanager

@@ -20,9 +20,10 @@ from mppn_jax.problems import Problem
 
 
 def population_sharding(num_members: int):
-    """A ``NamedSharding`` splitting a leading member axis over all local devices, or ``None``
-    when there is one device or the members do not divide evenly."""
-    devices = jax.local_devices()
+    """A ``NamedSharding`` splitting a leading member axis over all devices (every process's,
+    under ``jax.distributed``), or ``None`` when there is one device or the members do not
+    divide evenly."""
+    devices = jax.devices()
     if len(devices) < 2 or num_members % len(devices):
         return None
     mesh = jax.sharding.Mesh(np.array(devices), ("members",))
@@ -38,7 +39,7 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         policy: a flat-parameter ``Policy``.
         horizon: T, control steps per episode (static).
         episodes_per_member: E reset draws averaged per member (static).
-        shard: split members over all local devices when there are several.
+        shard: split members over all devices when there are several.
         obs_norm: build the normalised form (docs/method.md §5) instead of the plain one.
 
     Returns:
@@ -83,7 +84,7 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         sharding = population_sharding(p * episodes_per_member) if shard and getattr(env, "shardable", True) else None
         if sharding is None:
             return jax.vmap(fn)(*args)
-        # Split the members over all local devices (on CPU: one per core with
+        # Split the members over all devices (on CPU: one per core with
         # --xla_force_host_platform_device_count); each member's rollout is independent.
         # shard_map, not a sharding constraint on one global vmap: a batched while_loop
         # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
@@ -92,7 +93,9 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         spec = sharding.spec
         sharded = jax.shard_map(jax.vmap(fn), mesh=sharding.mesh, in_specs=(spec,) * len(args),
                                 out_specs=spec, check_vma=False)
-        with env.split_over(sharding.mesh.size):  # shard_map traces its body here
+        # Each process steps only its own shards: a host-stepped env shares this process's
+        # threads among its local devices, not the whole mesh's.
+        with env.split_over(len(sharding.addressable_devices)):  # shard_map traces its body here
             return sharded(*args)
 
     def flat(key, params):
