@@ -11,7 +11,8 @@ Several processes (``--coordinator HOST:PORT --num-processes P --process-id I``,
 ``--distributed auto`` on a cluster; docs/scale.md) run one population: every process runs the
 same command, and process 0 writes the files and prints the summary.
 
-Exit codes: 0 done; 2 a bad value or file (one line on stderr, before anything compiles);
+Exit codes: 0 done; 1 another process of a multi-process run died (one line on stderr); 2 a bad
+value or file (one line on stderr, before anything compiles);
 130 / 143 stopped by SIGINT / SIGTERM (results and checkpoint of the generations done written).
 """
 
@@ -105,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="take the three from the cluster environment instead (auto: SLURM, Open MPI, ...)")
     dist.add_argument("--heartbeat-timeout", type=int, default=100, metavar="S",
                       help="seconds after which a silent process counts as dead and the others stop (default 100)")
+    dist.add_argument("--init-timeout", type=int, default=300, metavar="S",
+                      help="seconds to wait for every process to join before giving up (default 300)")
     from mppn_jax import cli_policies, report
 
     cli_policies.add_parsers(sub)
@@ -229,16 +232,20 @@ def main(argv=None) -> int:
 
     out = args.out if args.out is not None else os.path.dirname(os.path.abspath(args.resume))
     try:
-        if args.heartbeat_timeout < 1:
-            raise ConfigError(f"--heartbeat-timeout: got {args.heartbeat_timeout}; allowed: an integer >= 1 (seconds)")
+        for flag, value in (("--heartbeat-timeout", args.heartbeat_timeout), ("--init-timeout", args.init_timeout)):
+            if value < 1:
+                raise ConfigError(f"{flag}: got {value}; allowed: an integer >= 1 (seconds)")
         # Before anything starts JAX's backends (the config and the problem may make arrays).
         distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed,
-                               heartbeat_timeout_s=args.heartbeat_timeout)
+                               heartbeat_timeout_s=args.heartbeat_timeout, initialization_timeout_s=args.init_timeout)
         config = config_from_args(args)
         result = evolve(config, resume=args.resume, out_dir=out, overwrite=args.overwrite)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except distributed.ProcessLost as e:
+        print(f"error: {e}", file=sys.stderr)
+        distributed.exit_now(1)
     except KeyboardInterrupt:  # before the loop's handler is installed (import, compile)
         print("interrupted before the first generation; nothing written", file=sys.stderr)
         return 130

@@ -20,6 +20,9 @@ health checking), after which the process stops with jax's message.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from typing import Optional
 
 import numpy as np
@@ -31,6 +34,11 @@ from mppn_jax.errors import ConfigError
 DETECTION = ("auto", "slurm", "ompi", "mpi4py")
 # Bytes of an error message the processes exchange (agree_on_error): messages are one line.
 _MESSAGE_BYTES = 1024
+
+
+class ProcessLost(RuntimeError):
+    """A step across the processes failed: the usual cause is that another process died or lost
+    its connection (its own log says why)."""
 
 
 def check_coordinator(address: str) -> None:
@@ -160,3 +168,28 @@ def agree_on_error(message: Optional[str]) -> Optional[str]:
         if text:
             return text if rank == 0 or text.startswith("process ") else f"process {rank}: {text}"
     return None
+
+
+@contextlib.contextmanager
+def fail_together():
+    """Inside, under ``jax.distributed``: a runtime error from XLA (a collective whose peer is
+    gone: gloo's "Connection reset by peer") becomes a one-line :class:`ProcessLost`."""
+    import jax
+
+    try:
+        yield
+    except jax.errors.JaxRuntimeError as e:
+        if process_count() == 1:
+            raise
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ProcessLost(f"process {jax.process_index()} of {process_count()}: a step across the processes "
+                          f"failed, most likely because another process died or lost its connection (see its "
+                          f"log): {first}") from None
+
+
+def exit_now(code: int) -> None:
+    """End this process at once with ``code``, skipping jax's shutdown, which would wait at a
+    barrier for the processes that are gone (until the heartbeat timeout, then abort)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

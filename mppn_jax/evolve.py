@@ -76,24 +76,32 @@ def evolve(
 
     Raises:
         ConfigError: a bad value, checkpoint or output folder (one line, before compiling).
+        ProcessLost: under ``jax.distributed``, a step across the processes failed (another
+            process died or lost its connection).
     """
     cache = DEFAULT_CACHE if cache is None else cache
     processes = distributed.process_count()
     writer = distributed.is_writer()  # process 0 writes the files (the only one in a plain run)
     try:
-        config, problem, header, (static, knobs, eps_init) = _prepare(config, problem, resume, out_dir, overwrite,
-                                                                      cache, writer)
+        config, problem, (static, knobs, eps_init) = _prepare(config, problem, resume, out_dir, overwrite, cache, writer)
         error = None
     except ConfigError as e:
         if processes == 1:
             raise
         error = e
-    if processes > 1:
-        # A check can fail on one process only (a checkpoint missing on its host): all stop,
-        # with the same line, rather than leave the others waiting in the first collective.
-        agreed = distributed.agree_on_error(None if error is None else str(error))
-        if agreed is not None:
-            raise error if error is not None and str(error) == agreed else ConfigError(agreed)
+    with distributed.fail_together():  # a dead peer: one line, not a traceback from a collective
+        if processes > 1:
+            # A check can fail on one process only (a checkpoint missing on its host): all stop,
+            # with the same line, rather than leave the others waiting in the first collective.
+            agreed = distributed.agree_on_error(None if error is None else str(error))
+            if agreed is not None:
+                raise error if error is not None and str(error) == agreed else ConfigError(agreed)
+        return _run(config, problem, static, knobs, eps_init, resume, out_dir, cache)
+
+
+def _run(config, problem, static, knobs, eps_init, resume, out_dir, cache) -> Result:
+    """``evolve`` once its inputs are checked: compile, loop over chunks, write, return."""
+    processes, writer = distributed.process_count(), distributed.is_writer()
     fns = cache.jitted(static, problem)
     config_json = json.dumps(config.to_dict())
     ckpt_path = os.path.join(out_dir, "checkpoint.npz") if out_dir and writer else None
@@ -189,7 +197,7 @@ def evolve(
 
 def _prepare(config, problem, resume, out_dir, overwrite, cache, writer):
     """The checks and resolution ``evolve`` makes before anything compiles: ``(config, problem,
-    checkpoint header or None, (static, knobs, epsilon_init))``.
+    (static, knobs, epsilon_init))``.
 
     Raises:
         ConfigError: a bad value, checkpoint or output folder (one line).
@@ -211,7 +219,7 @@ def _prepare(config, problem, resume, out_dir, overwrite, cache, writer):
         check_out_dir(out_dir, resume, overwrite)
     elif config.tensorboard and not out_dir:
         raise ConfigError("config.tensorboard: got True without out_dir; allowed: False, or True with out_dir set")
-    return config, problem, header, resolved
+    return config, problem, resolved
 
 
 def _agree(n: int, signum: Optional[int]):

@@ -96,7 +96,13 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         # Each process steps only its own shards: a host-stepped env shares this process's
         # threads among its local devices, not the whole mesh's.
         with env.split_over(len(sharding.addressable_devices)):  # shard_map traces its body here
-            return sharded(*args)
+            out = sharded(*args)
+        # One all-gather of the episode results, then everything after the rollout (ranking,
+        # selection, metrics) whole on every device: left to itself, the partitioner splits
+        # parts of it and gathers them back, dozens of collectives per generation, each a
+        # network round trip when the devices belong to several processes.
+        whole = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
+        return jax.lax.with_sharding_constraint(out, whole)
 
     def flat(key, params):
         p = params.shape[0]
