@@ -23,6 +23,7 @@ import json
 import os
 import signal
 import sys
+import traceback
 
 DEMO = {"env": "mp_cargorobot", "population_size": 64, "generations": 300}
 
@@ -235,16 +236,28 @@ def main(argv=None) -> int:
         for flag, value in (("--heartbeat-timeout", args.heartbeat_timeout), ("--init-timeout", args.init_timeout)):
             if value < 1:
                 raise ConfigError(f"{flag}: got {value}; allowed: an integer >= 1 (seconds)")
+        if distributed.check(args.coordinator, args.num_processes, args.process_id, args.distributed) \
+                and args.distributed is None:
+            # A process that never comes makes the others wait here, silently otherwise.
+            print(f"process {args.process_id} of {args.num_processes}: waiting up to {args.init_timeout} s for every "
+                  f"process to join at {args.coordinator}", file=sys.stderr, flush=True)
         # Before anything starts JAX's backends (the config and the problem may make arrays).
         distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed,
                                heartbeat_timeout_s=args.heartbeat_timeout, initialization_timeout_s=args.init_timeout)
-        config = config_from_args(args)
+        config = distributed.together(config_from_args, args)  # a checkpoint missing on one host fails all
         result = evolve(config, resume=args.resume, out_dir=out, overwrite=args.overwrite)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except distributed.ProcessLost as e:
         print(f"error: {e}", file=sys.stderr)
+        distributed.exit_now(1)
+    except Exception:
+        if distributed.process_count() == 1:
+            raise
+        # Leave at once: the others then fail their next collective (ProcessLost) instead of
+        # waiting for this process, which jax's shutdown would hold at a barrier.
+        traceback.print_exc()
         distributed.exit_now(1)
     except KeyboardInterrupt:  # before the loop's handler is installed (import, compile)
         print("interrupted before the first generation; nothing written", file=sys.stderr)

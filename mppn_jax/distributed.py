@@ -23,7 +23,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from typing import Optional
+from typing import Callable, Optional, TypeVar
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from mppn_jax.errors import ConfigError
 # How ``--distributed`` finds the processes: "auto" tries every cluster environment jax knows
 # (SLURM, Open MPI, TPU pods, Kubernetes); the others name one (mpi4py is opt-in in jax).
 DETECTION = ("auto", "slurm", "ompi", "mpi4py")
+T = TypeVar("T")
 # Bytes of an error message the processes exchange (agree_on_error): messages are one line.
 _MESSAGE_BYTES = 1024
 
@@ -123,9 +124,12 @@ def initialize(coordinator: Optional[str] = None, num_processes: Optional[int] =
         return True
     try:
         jax.distributed.initialize(cluster_detection_method=None if detection == "auto" else detection, **kwargs)
-    except (ValueError, TypeError) as e:  # nothing detected: jax names the first value it lacks
-        raise ConfigError(f"--distributed {detection}: no cluster environment found ({e}); run it under srun / "
-                          "mpirun, or pass --coordinator HOST:PORT --num-processes P --process-id I") from None
+    except ImportError as e:  # mpi4py
+        raise ConfigError(f"--distributed {detection}: needs the {e.name} package (pip install {e.name})") from None
+    except (ValueError, TypeError, KeyError):  # nothing detected: jax lacks a value, or a job variable
+        raise ConfigError(f"--distributed {detection}: no cluster environment found (no SLURM, Open MPI, ... job "
+                          "variables); run it under srun / mpirun, or pass --coordinator HOST:PORT "
+                          "--num-processes P --process-id I") from None
     return True
 
 
@@ -152,6 +156,22 @@ def gather(values) -> np.ndarray:
     from jax.experimental import multihost_utils
 
     return np.asarray(multihost_utils.process_allgather(values))
+
+
+def together(fn: Callable[..., T], *args, **kwargs) -> T:
+    """``fn(*args, **kwargs)`` on every process, where a ``ConfigError`` on any one of them is
+    raised on all (the first process's line: :func:`agree_on_error`). One process: just ``fn``."""
+    if process_count() == 1:
+        return fn(*args, **kwargs)
+    error, value = None, None
+    try:
+        value = fn(*args, **kwargs)
+    except ConfigError as e:
+        error = e
+    agreed = agree_on_error(None if error is None else str(error))
+    if agreed is not None:
+        raise error if error is not None and str(error) == agreed else ConfigError(agreed)
+    return value
 
 
 def agree_on_error(message: Optional[str]) -> Optional[str]:

@@ -80,22 +80,12 @@ def evolve(
             process died or lost its connection).
     """
     cache = DEFAULT_CACHE if cache is None else cache
-    processes = distributed.process_count()
     writer = distributed.is_writer()  # process 0 writes the files (the only one in a plain run)
-    try:
-        config, problem, (static, knobs, eps_init) = _prepare(config, problem, resume, out_dir, overwrite, cache, writer)
-        error = None
-    except ConfigError as e:
-        if processes == 1:
-            raise
-        error = e
     with distributed.fail_together():  # a dead peer: one line, not a traceback from a collective
-        if processes > 1:
-            # A check can fail on one process only (a checkpoint missing on its host): all stop,
-            # with the same line, rather than leave the others waiting in the first collective.
-            agreed = distributed.agree_on_error(None if error is None else str(error))
-            if agreed is not None:
-                raise error if error is not None and str(error) == agreed else ConfigError(agreed)
+        # A check can fail on one process only (a checkpoint missing on its host): then all
+        # stop, with the same line, rather than leave the others waiting in a collective.
+        config, problem, (static, knobs, eps_init) = distributed.together(
+            _prepare, config, problem, resume, out_dir, overwrite, cache, writer)
         return _run(config, problem, static, knobs, eps_init, resume, out_dir, cache)
 
 

@@ -1,0 +1,260 @@
+"""Two processes under ``jax.distributed`` (one CPU device each, gloo on 127.0.0.1) run the same
+population as one process with two devices.
+
+Oracles: the one-process, two-device run of the same command (bitwise: every float sum the
+selection reads goes through ``mppn_jax.numerics``, and MuJoCo C is bitwise at any batching, so
+MP-HalfCheetah on ``mujoco`` is bitwise too, not merely within tolerance), and the uninterrupted
+two-process run for a resumed one. A process that dies or never comes must end the others
+within a bounded time with a clear message.
+
+Every child runs ``python -m mppn_jax run`` with a wall-clock bound and is killed in
+``finally``; ports come from binding port 0 on 127.0.0.1. To fit a 2-core machine, the
+children share a persistent compilation cache: the MP-CargoRobot runs after the first reuse its
+compiles.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BOUND_S = 420  # any child still running after this is killed (the test fails, never hangs)
+CARGO = ["--env", "mp_cargorobot", "--population-size", "64", "--generations", "20"]
+CHEETAH = ["--env", "mp_halfcheetah", "--backend", "mujoco", "--population-size", "16", "--generations", "3",
+           "--horizon", "50"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env(devices: int, cache: str) -> dict:
+    flags = os.environ.get("XLA_FLAGS", "")
+    return {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
+            "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={devices}".strip(),
+            "JAX_COMPILATION_CACHE_DIR": cache}
+
+
+class Children:
+    """``python -m mppn_jax run`` children, killed on exit whatever happened."""
+
+    def __init__(self, cache: str, logs: str):
+        self.cache, self.logs, self.procs = cache, logs, []
+
+    def start(self, name: str, args, devices: int = 1):
+        log = open(os.path.join(self.logs, f"{name}.log"), "w")
+        p = subprocess.Popen([sys.executable, "-m", "mppn_jax", "run", "--no-progress", *args], cwd=ROOT,
+                             env=_env(devices, self.cache), stdout=log, stderr=subprocess.STDOUT)
+        p.name, p.log, p.t0 = name, log.name, time.monotonic()
+        self.procs.append(p)
+        return p
+
+    def pair(self, name: str, args, out: str):
+        """Processes 0 and 1 of a two-process run; process 1 gets its own ``--out`` (it must write
+        nothing: ``out + '.p1'`` must not exist afterwards)."""
+        port = _free_port()
+        dist = ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
+        return [self.start(f"{name}.{i}", [*args, *dist, "--process-id", str(i), "--out", out + (".p1" if i else "")],
+                           ) for i in (0, 1)]
+
+    def wait(self, p, timeout: float = BOUND_S) -> int:
+        left = max(1.0, timeout - (time.monotonic() - p.t0))
+        try:
+            return p.wait(timeout=left)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            pytest.fail(f"{p.name} still running after {timeout:.0f} s (killed):\n{self.text(p)[-3000:]}")
+
+    def ok(self, *procs):
+        for p in procs:
+            assert self.wait(p) == 0, f"{p.name}:\n{self.text(p)[-3000:]}"
+
+    @staticmethod
+    def text(p) -> str:
+        with open(p.log) as fh:
+            return fh.read()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        return False
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("distributed")
+
+
+@pytest.fixture(scope="module")
+def runs(workdir):
+    """The four runs the equality tests compare, all started at once (their compiles overlap),
+    and process 0 of a two-process run whose process 1 never comes (``--init-timeout 5``)."""
+    out = {k: str(workdir / k) for k in ("cargo1", "cargo2", "cheetah1", "cheetah2", "alone")}
+    with Children(str(workdir / "cache"), str(workdir)) as c:
+        alone = c.start("alone", [*CARGO, "--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2",
+                                  "--process-id", "0", "--init-timeout", "5", "--out", out["alone"]])
+        procs = [c.start("cargo1", [*CARGO, "--out", out["cargo1"]], devices=2),
+                 *c.pair("cargo2", CARGO, out["cargo2"]),
+                 c.start("cheetah1", [*CHEETAH, "--out", out["cheetah1"]], devices=2),
+                 *c.pair("cheetah2", CHEETAH, out["cheetah2"])]
+        out["alone_rc"], out["alone_log"] = c.wait(alone, timeout=120), c.text(alone)
+        c.ok(*procs)
+    return out
+
+
+def _results(folder: str):
+    with open(os.path.join(folder, "results.json")) as fh:
+        doc = json.load(fh)
+    with np.load(os.path.join(folder, "front.npz")) as z:
+        arrays = {k: z[k] for k in z.files}
+    return doc, arrays
+
+
+def _assert_same_run(a: str, b: str):
+    """Bitwise: front, consensus, archive, final metrics, history, and every array of front.npz."""
+    (ja, za), (jb, zb) = _results(a), _results(b)
+    for k in ("front", "consensus", "archive", "final", "history", "obs_stats"):
+        assert ja[k] == jb[k], k
+    assert za.keys() == zb.keys()
+    for k in za:
+        np.testing.assert_array_equal(za[k], zb[k], err_msg=k)
+    with open(os.path.join(a, "history.csv")) as fa, open(os.path.join(b, "history.csv")) as fb:
+        assert fa.read() == fb.read()
+
+
+def test_two_processes_are_bitwise_one_process_with_two_devices_on_cargorobot(runs):
+    doc, _ = _results(runs["cargo2"])
+    assert "2048" in doc["versions"]["devices"]  # process 1's CPU device: the run spanned two processes
+    assert "2048" not in _results(runs["cargo1"])[0]["versions"]["devices"]
+    _assert_same_run(runs["cargo1"], runs["cargo2"])
+    assert not os.path.exists(runs["cargo2"] + ".p1")  # process 1 wrote nothing
+
+
+def test_two_processes_are_bitwise_one_process_with_two_devices_on_halfcheetah_mujoco(runs):
+    # Bitwise, not only within the MuJoCo tolerance: each process steps its half of the
+    # population through the FFI handler on its own device, and MuJoCo C's batch is bitwise
+    # at any batching and thread count.
+    _assert_same_run(runs["cheetah1"], runs["cheetah2"])
+    assert not os.path.exists(runs["cheetah2"] + ".p1")
+
+
+def _started_loop(c: Children, procs, path: str):
+    """Wait until process 0 has written ``path`` (a file of its loop: every process is in it)."""
+    while not (os.path.exists(path) and os.path.getsize(path) > 0):
+        for p in procs:
+            assert p.poll() is None, f"{p.name} ended early:\n{c.text(p)[-3000:]}"
+        assert time.monotonic() - procs[0].t0 < BOUND_S, "the run never reached its loop"
+        time.sleep(0.2)
+
+
+@pytest.fixture(scope="module")
+def deaths(workdir):
+    """Two long two-process runs at once; once both are in their loops, process 1 of the first
+    (after its first checkpoint) and process 0, the coordinator, of the second are killed.
+    ``{victim: (survivor's exit code, seconds it took to end, its log, its folder)}``."""
+    long_run = [a if a != "20" else "100000" for a in CARGO]
+    outs = {v: str(workdir / f"dies{v}") for v in (1, 0)}
+    found = {}
+    with Children(str(workdir / "cache"), str(workdir)) as c:
+        pairs = {1: c.pair("dies1", [*long_run, "--checkpoint-every", "10"], outs[1]),
+                 0: c.pair("dies0", long_run, outs[0])}
+        _started_loop(c, pairs[1], os.path.join(outs[1], "checkpoint.npz"))
+        _started_loop(c, pairs[0], os.path.join(outs[0], "history.csv"))
+        t0 = {}
+        for v, procs in pairs.items():
+            procs[v].send_signal(signal.SIGKILL)
+            t0[v] = time.monotonic()
+        for v, procs in pairs.items():
+            survivor = procs[1 - v]
+            rc = c.wait(survivor, timeout=(time.monotonic() - survivor.t0) + 60)
+            found[v] = (rc, time.monotonic() - t0[v], c.text(survivor), outs[v])
+    return found
+
+
+def test_resume_in_two_processes_after_a_death_matches_an_uninterrupted_run(deaths, workdir):
+    """The checkpoint process 0 wrote before its peer died, resumed by two processes (every one
+    reads it), against one process x two devices running the same generations uninterrupted."""
+    folder = deaths[1][3]
+    ckpt = os.path.join(folder, "checkpoint.npz")
+    with np.load(ckpt) as z:
+        done = json.loads(str(z["header_json"]))["generation"]
+    total = str(done + 10)
+    oracle = str(workdir / "uninterrupted")
+    fresh = [a if a != "20" else total for a in CARGO]
+    with Children(str(workdir / "cache"), str(workdir)) as c:
+        c.ok(c.start("uninterrupted", [*fresh, "--out", oracle], devices=2),
+             *c.pair("resume", ["--resume", ckpt, "--generations", total], folder))
+    _assert_same_run(oracle, folder)
+    assert not os.path.exists(folder + ".p1")  # process 1 wrote nothing, nor created its --out
+
+
+def test_a_worker_that_dies_ends_process_0_with_one_line(deaths):
+    # Process 0's collective fails at once (gloo: connection reset): our one line, exit 1,
+    # without waiting at jax's shutdown barrier for the dead process.
+    rc, took, text, _ = deaths[1]
+    assert rc == 1, text[-3000:]
+    last = text.strip().splitlines()[-1]
+    assert last.startswith("error: process 0 of 2: a step across the processes failed, most likely because "
+                           "another process died"), text[-3000:]
+    assert took < 30
+
+
+def test_a_coordinator_that_dies_ends_the_worker(deaths):
+    # Process 0 served the coordination service: jax's client in process 1 ends the process itself.
+    rc, took, text, _ = deaths[0]
+    assert rc != 0
+    assert "another task died" in text, text[-3000:]
+    assert took < 60
+
+
+def test_a_process_that_never_joins_ends_the_other_within_the_init_timeout(runs):
+    rc, text = runs["alone_rc"], runs["alone_log"]
+    assert rc != 0
+    assert "waiting up to 5 s for every process to join" in text
+    assert "DEADLINE_EXCEEDED" in text, text[-3000:]
+    assert not os.path.exists(os.path.join(runs["alone"], "results.json"))
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--coordinator", "localhost", "--num-processes", "2", "--process-id", "0"],
+     "--coordinator: got 'localhost'; allowed: HOST:PORT"),
+    (["--coordinator", "localhost:99999", "--num-processes", "2", "--process-id", "0"], "--coordinator: got"),
+    (["--coordinator", "h:1", "--num-processes", "2"], "--process-id: missing"),
+    (["--coordinator", "h:1", "--num-processes", "2", "--process-id", "2"], "--process-id: got 2; allowed: an integer in 0..1"),
+    (["--coordinator", "h:1", "--num-processes", "0", "--process-id", "0"], "--num-processes: got 0"),
+    (["--distributed", "auto", "--process-id", "1"], "--distributed auto: detects"),
+    (["--heartbeat-timeout", "0"], "--heartbeat-timeout: got 0"),
+])
+def test_bad_setup_flags_exit_2_with_one_line(flags, message, capsys, tmp_path):
+    from mppn_jax.cli import main
+
+    assert main(["run", "--out", str(tmp_path / "run"), *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and message in err[0], err
+    assert not os.path.exists(tmp_path / "run")
+
+
+def test_distributed_auto_outside_a_cluster_is_a_one_line_error(tmp_path):
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("SLURM_", "OMPI_", "PMI_"))}
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    p = subprocess.run([sys.executable, "-m", "mppn_jax", "run", "--distributed", "auto", "--out", str(tmp_path / "run")],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines()[-1].startswith("error: --distributed auto: no cluster environment found")
+    assert not os.path.exists(tmp_path / "run")
