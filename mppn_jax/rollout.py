@@ -93,15 +93,18 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         spec = sharding.spec
         sharded = jax.shard_map(jax.vmap(fn), mesh=sharding.mesh, in_specs=(spec,) * len(args),
                                 out_specs=spec, check_vma=False)
+        # Everything but the rollout whole on every device: each device takes its members out
+        # of whole inputs (no communication) and one all-gather brings the episode results
+        # back. Left to itself, the partitioner splits the variation before the rollout and
+        # ranking, selection and archive after it, and moves them between the devices: dozens
+        # of collectives per generation, some the size of the population's parameters, each a
+        # network round trip when the devices belong to several processes.
+        whole = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
+        args = jax.lax.with_sharding_constraint(args, whole)
         # Each process steps only its own shards: a host-stepped env shares this process's
         # threads among its local devices, not the whole mesh's.
         with env.split_over(len(sharding.addressable_devices)):  # shard_map traces its body here
             out = sharded(*args)
-        # One all-gather of the episode results, then everything after the rollout (ranking,
-        # selection, metrics) whole on every device: left to itself, the partitioner splits
-        # parts of it and gathers them back, dozens of collectives per generation, each a
-        # network round trip when the devices belong to several processes.
-        whole = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
         return jax.lax.with_sharding_constraint(out, whole)
 
     def flat(key, params):
