@@ -311,8 +311,8 @@ class MujocoEnv(Env):
     Args:
         solver_options: ``mjOption`` fields set on top of the preset's (default: none).
         backend: ``"auto"`` (``"mujoco"`` on CPU, ``"mjx"`` on GPU/TPU), ``"mjx"`` or ``"mujoco"``.
-        nthread: MuJoCo C threads for ``backend="mujoco"`` (default: all cores), shared by the
-            devices a rollout is split over.
+        nthread: MuJoCo C threads for ``backend="mujoco"`` (default: all cores this process may
+            run on, its affinity mask), shared by this process's devices a rollout is split over.
         native_call: how ``backend="mujoco"`` calls MuJoCo C each control step: ``"ffi"`` (an
             XLA FFI handler, built on first use with the system's C++ compiler; no Python in the
             loop), ``"callback"`` (``jax.pure_callback``), or ``"auto"`` (default: the FFI where

@@ -76,6 +76,15 @@ def concurrent_calls(num_calls: int):
         _CONCURRENT_CALLS.reset(token)
 
 
+def _cores() -> int:
+    """Cores this process may run on: its affinity mask (a SLURM task's ``--cpus-per-task``, a
+    ``taskset``), not the machine's count, so processes sharing a host do not oversubscribe it."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def _slice(model, bit) -> slice:
     """Where the component ``bit`` sits in a ``STATE_SPEC`` vector (components follow bit order)."""
     bit = int(bit)
@@ -118,8 +127,9 @@ class NativeStepper:
         fields: the ``Physics`` fields to return after each step.
         rne_postconstraint: the env reads ``cfrc_ext``; checked against ``model``'s sensors.
         nthread: threads, the calling one included, over all the calls of one step
-            (default: all cores); a rollout split over D devices gives each device's call
-            ``nthread // D`` of them (``concurrent_calls``).
+            (default: the cores of this process's affinity mask); a rollout split over D of
+            this process's devices gives each device's call ``nthread // D`` of them
+            (``concurrent_calls``).
         call: ``"ffi"``, ``"callback"`` or ``"auto"`` (the FFI where it builds).
     """
 
@@ -133,7 +143,7 @@ class NativeStepper:
         self.model = model
         self.frame_skip = int(frame_skip)
         self.fields = tuple(fields)
-        self.nthread = int(nthread or os.cpu_count() or 1)
+        self.nthread = int(nthread or _cores())
         self.state_size = int(mujoco.mj_stateSize(model, STATE_SPEC))
         self.shapes = {f: _field_shape(model, f) for f in self.fields}
         self._ctrl = _slice(model, mujoco.mjtState.mjSTATE_CTRL)
