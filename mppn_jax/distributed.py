@@ -120,6 +120,11 @@ def initialize(coordinator: Optional[str] = None, num_processes: Optional[int] =
     kwargs = dict(heartbeat_timeout_seconds=int(heartbeat_timeout_s),
                   initialization_timeout=int(initialization_timeout_s))
     if detection is None:
+        host = coordinator.rpartition(":")[0].strip("[]")
+        if host in ("localhost", "::1") or host.startswith("127."):
+            # A run on one machine: the coordination service listens there only (jax's default
+            # is every interface, for the other hosts of a real cluster).
+            kwargs["coordinator_bind_address"] = coordinator
         jax.distributed.initialize(coordinator, num_processes, process_id, **kwargs)
         return True
     try:

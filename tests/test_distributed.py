@@ -52,10 +52,11 @@ class Children:
     def __init__(self, cache: str, logs: str):
         self.cache, self.logs, self.procs = cache, logs, []
 
-    def start(self, name: str, args, devices: int = 1):
+    def start(self, name: str, args, devices: int = 1, extra_env=None):
         log = open(os.path.join(self.logs, f"{name}.log"), "w")
         p = subprocess.Popen([sys.executable, "-m", "mppn_jax", "run", "--no-progress", *args], cwd=ROOT,
-                             env=_env(devices, self.cache), stdout=log, stderr=subprocess.STDOUT)
+                             env={**_env(devices, self.cache), **(extra_env or {})}, stdout=log,
+                             stderr=subprocess.STDOUT)
         p.name, p.log, p.t0 = name, log.name, time.monotonic()
         self.procs.append(p)
         return p
@@ -202,6 +203,21 @@ def test_resume_in_two_processes_after_a_death_matches_an_uninterrupted_run(deat
              *c.pair("resume", ["--resume", ckpt, "--generations", total], folder))
     _assert_same_run(oracle, folder)
     assert not os.path.exists(folder + ".p1")  # process 1 wrote nothing, nor created its --out
+
+
+def test_distributed_auto_takes_the_setup_from_slurm(runs, workdir):
+    """``srun`` sets these variables; jax's SLURM detection takes the coordinator (the first
+    node, here localhost, on ``JAX_COORDINATOR_PORT``), the count and each rank from them."""
+    port = _free_port()
+    out = str(workdir / "slurm")
+    slurm = {"SLURM_JOB_ID": "4242", "SLURM_STEP_NODELIST": "localhost", "SLURM_NTASKS": "2",
+             "SLURM_STEP_NUM_NODES": "1", "JAX_COORDINATOR_PORT": str(port),
+             "JAX_COORDINATOR_BIND_ADDRESS": f"127.0.0.1:{port}"}
+    with Children(str(workdir / "cache"), str(workdir)) as c:
+        c.ok(*[c.start(f"slurm.{i}", [*CARGO, "--distributed", "auto", "--out", out + (".p1" if i else "")],
+                       extra_env={**slurm, "SLURM_PROCID": str(i), "SLURM_LOCALID": str(i)}) for i in (0, 1)])
+    _assert_same_run(runs["cargo1"], out)
+    assert not os.path.exists(out + ".p1")
 
 
 def test_a_worker_that_dies_ends_process_0_with_one_line(deaths):
