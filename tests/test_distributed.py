@@ -3,9 +3,11 @@ population as one process with two devices.
 
 Oracles: the one-process, two-device run of the same command (bitwise: every float sum the
 selection reads goes through ``mppn_jax.numerics``, and MuJoCo C is bitwise at any batching, so
-MP-HalfCheetah on ``mujoco`` is bitwise too, not merely within tolerance), and the uninterrupted
-two-process run for a resumed one. A process that dies or never comes must end the others
-within a bounded time with a clear message.
+MP-HalfCheetah on ``mujoco`` is bitwise too, not merely within tolerance), also under
+``--distributed auto`` with ``srun``'s variables, and an uninterrupted run for one resumed in two
+processes. A process that dies or never comes must end the others within a bounded time with a
+clear message; a signal to one process stops all at one generation; a checkpoint missing for one
+process fails all with the same line.
 
 Every child runs ``python -m mppn_jax run`` with a wall-clock bound and is killed in
 ``finally``; ports come from binding port 0 on 127.0.0.1. To fit a 2-core machine, the
@@ -245,6 +247,48 @@ def test_a_process_that_never_joins_ends_the_other_within_the_init_timeout(runs)
     assert "waiting up to 5 s for every process to join" in text
     assert "DEADLINE_EXCEEDED" in text, text[-3000:]
     assert not os.path.exists(os.path.join(runs["alone"], "results.json"))
+
+
+@pytest.fixture(scope="module")
+def stops(runs, workdir):
+    """At once: SIGTERM to process 1 of a long two-process run once it is in its loop; and a
+    two-process resume whose checkpoint exists for process 0 but not for process 1 (as on a
+    host without the file). ``{name: ([exit codes], [logs], folder)}``."""
+    found = {}
+    with Children(str(workdir / "cache"), str(workdir)) as c:
+        term_out = str(workdir / "term")
+        term = c.pair("term", [a if a != "20" else "100000" for a in CARGO], term_out)
+        port, miss_out = _free_port(), str(workdir / "missing")
+        ckpt = {0: os.path.join(runs["cargo2"], "checkpoint.npz"), 1: str(workdir / "nowhere" / "checkpoint.npz")}
+        miss = [c.start(f"missing.{i}", ["--resume", ckpt[i], "--generations", "30", "--coordinator",
+                                         f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i),
+                                         "--out", miss_out + (".p1" if i else "")]) for i in (0, 1)]
+        _started_loop(c, term, os.path.join(term_out, "history.csv"))
+        term[1].send_signal(signal.SIGTERM)
+        for name, procs, out in (("term", term, term_out), ("missing", miss, miss_out)):
+            found[name] = ([c.wait(p) for p in procs], [c.text(p) for p in procs], out)
+    return found
+
+
+def test_a_signal_to_one_process_stops_every_process_at_the_same_generation(stops):
+    rcs, logs, out = stops["term"]
+    assert rcs == [143, 143], logs
+    doc, _ = _results(out)
+    assert doc["final"]["interrupted"] is True and doc["final"]["signal"] == "SIGTERM"
+    assert len(doc["history"]["mphv"]) == doc["final"]["generations"] < 100000
+    with np.load(os.path.join(out, "checkpoint.npz")) as z:
+        assert json.loads(str(z["header_json"]))["generation"] == doc["final"]["generations"]
+    assert "resume with: python -m mppn_jax run --resume" in logs[0]
+    assert not os.path.exists(out + ".p1")
+
+
+def test_a_checkpoint_missing_on_one_host_fails_every_process_with_the_same_line(stops):
+    rcs, logs, out = stops["missing"]
+    assert rcs == [2, 2], logs
+    last = [text.strip().splitlines()[-1] for text in logs]
+    assert last[0] == last[1], last
+    assert last[0].startswith("error: process 1: resume: ") and "no such file" in last[0], last
+    assert not os.path.exists(out)  # refused before anything was written
 
 
 @pytest.mark.parametrize("flags, message", [
