@@ -104,16 +104,28 @@ def workdir(tmp_path_factory):
     return tmp_path_factory.mktemp("distributed")
 
 
+def _slurm(port: int, rank: int) -> dict:
+    """The variables ``srun`` sets for task ``rank`` of two on one node (jax's SLURM detection
+    reads them), with the coordinator on localhost:``port``, listening on 127.0.0.1 only."""
+    return {"SLURM_JOB_ID": "4242", "SLURM_STEP_NODELIST": "localhost", "SLURM_NTASKS": "2",
+            "SLURM_STEP_NUM_NODES": "1", "SLURM_PROCID": str(rank), "SLURM_LOCALID": str(rank),
+            "JAX_COORDINATOR_PORT": str(port), "JAX_COORDINATOR_BIND_ADDRESS": f"127.0.0.1:{port}"}
+
+
 @pytest.fixture(scope="module")
 def runs(workdir):
-    """The four runs the equality tests compare, all started at once (their compiles overlap),
-    and process 0 of a two-process run whose process 1 never comes (``--init-timeout 5``)."""
+    """The four runs the equality tests compare, all started at once (their compiles overlap):
+    the two-process MP-CargoRobot run set up by ``--distributed auto`` from ``srun``'s variables,
+    the MP-HalfCheetah one by ``--coordinator`` flags; and process 0 of a two-process run whose
+    process 1 never comes (``--init-timeout 5``)."""
     out = {k: str(workdir / k) for k in ("cargo1", "cargo2", "cheetah1", "cheetah2", "alone")}
+    port = _free_port()
     with Children(str(workdir / "cache"), str(workdir)) as c:
         alone = c.start("alone", [*CARGO, "--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2",
                                   "--process-id", "0", "--init-timeout", "5", "--out", out["alone"]])
         procs = [c.start("cargo1", [*CARGO, "--out", out["cargo1"]], devices=2),
-                 *c.pair("cargo2", CARGO, out["cargo2"]),
+                 *[c.start(f"cargo2.{i}", [*CARGO, "--distributed", "auto", "--out", out["cargo2"] + (".p1" if i else "")],
+                           extra_env=_slurm(port, i)) for i in (0, 1)],
                  c.start("cheetah1", [*CHEETAH, "--out", out["cheetah1"]], devices=2),
                  *c.pair("cheetah2", CHEETAH, out["cheetah2"])]
         out["alone_rc"], out["alone_log"] = c.wait(alone, timeout=120), c.text(alone)
@@ -142,6 +154,7 @@ def _assert_same_run(a: str, b: str):
 
 
 def test_two_processes_are_bitwise_one_process_with_two_devices_on_cargorobot(runs):
+    # Set up by --distributed auto from srun's variables: the SLURM path end to end.
     doc, _ = _results(runs["cargo2"])
     assert "2048" in doc["versions"]["devices"]  # process 1's CPU device: the run spanned two processes
     assert "2048" not in _results(runs["cargo1"])[0]["versions"]["devices"]
@@ -157,90 +170,6 @@ def test_two_processes_are_bitwise_one_process_with_two_devices_on_halfcheetah_m
     assert not os.path.exists(runs["cheetah2"] + ".p1")
 
 
-def _started_loop(c: Children, procs, path: str):
-    """Wait until process 0 has written ``path`` (a file of its loop: every process is in it)."""
-    while not (os.path.exists(path) and os.path.getsize(path) > 0):
-        for p in procs:
-            assert p.poll() is None, f"{p.name} ended early:\n{c.text(p)[-3000:]}"
-        assert time.monotonic() - procs[0].t0 < BOUND_S, "the run never reached its loop"
-        time.sleep(0.2)
-
-
-@pytest.fixture(scope="module")
-def deaths(workdir):
-    """Two long two-process runs at once; once both are in their loops, process 1 of the first
-    (after its first checkpoint) and process 0, the coordinator, of the second are killed.
-    ``{victim: (survivor's exit code, seconds it took to end, its log, its folder)}``."""
-    long_run = [a if a != "20" else "100000" for a in CARGO]
-    outs = {v: str(workdir / f"dies{v}") for v in (1, 0)}
-    found = {}
-    with Children(str(workdir / "cache"), str(workdir)) as c:
-        pairs = {1: c.pair("dies1", [*long_run, "--checkpoint-every", "10"], outs[1]),
-                 0: c.pair("dies0", long_run, outs[0])}
-        _started_loop(c, pairs[1], os.path.join(outs[1], "checkpoint.npz"))
-        _started_loop(c, pairs[0], os.path.join(outs[0], "history.csv"))
-        t0 = {}
-        for v, procs in pairs.items():
-            procs[v].send_signal(signal.SIGKILL)
-            t0[v] = time.monotonic()
-        for v, procs in pairs.items():
-            survivor = procs[1 - v]
-            rc = c.wait(survivor, timeout=(time.monotonic() - survivor.t0) + 60)
-            found[v] = (rc, time.monotonic() - t0[v], c.text(survivor), outs[v])
-    return found
-
-
-def test_resume_in_two_processes_after_a_death_matches_an_uninterrupted_run(deaths, workdir):
-    """The checkpoint process 0 wrote before its peer died, resumed by two processes (every one
-    reads it), against one process x two devices running the same generations uninterrupted."""
-    folder = deaths[1][3]
-    ckpt = os.path.join(folder, "checkpoint.npz")
-    with np.load(ckpt) as z:
-        done = json.loads(str(z["header_json"]))["generation"]
-    total = str(done + 10)
-    oracle = str(workdir / "uninterrupted")
-    fresh = [a if a != "20" else total for a in CARGO]
-    with Children(str(workdir / "cache"), str(workdir)) as c:
-        c.ok(c.start("uninterrupted", [*fresh, "--out", oracle], devices=2),
-             *c.pair("resume", ["--resume", ckpt, "--generations", total], folder))
-    _assert_same_run(oracle, folder)
-    assert not os.path.exists(folder + ".p1")  # process 1 wrote nothing, nor created its --out
-
-
-def test_distributed_auto_takes_the_setup_from_slurm(runs, workdir):
-    """``srun`` sets these variables; jax's SLURM detection takes the coordinator (the first
-    node, here localhost, on ``JAX_COORDINATOR_PORT``), the count and each rank from them."""
-    port = _free_port()
-    out = str(workdir / "slurm")
-    slurm = {"SLURM_JOB_ID": "4242", "SLURM_STEP_NODELIST": "localhost", "SLURM_NTASKS": "2",
-             "SLURM_STEP_NUM_NODES": "1", "JAX_COORDINATOR_PORT": str(port),
-             "JAX_COORDINATOR_BIND_ADDRESS": f"127.0.0.1:{port}"}
-    with Children(str(workdir / "cache"), str(workdir)) as c:
-        c.ok(*[c.start(f"slurm.{i}", [*CARGO, "--distributed", "auto", "--out", out + (".p1" if i else "")],
-                       extra_env={**slurm, "SLURM_PROCID": str(i), "SLURM_LOCALID": str(i)}) for i in (0, 1)])
-    _assert_same_run(runs["cargo1"], out)
-    assert not os.path.exists(out + ".p1")
-
-
-def test_a_worker_that_dies_ends_process_0_with_one_line(deaths):
-    # Process 0's collective fails at once (gloo: connection reset): our one line, exit 1,
-    # without waiting at jax's shutdown barrier for the dead process.
-    rc, took, text, _ = deaths[1]
-    assert rc == 1, text[-3000:]
-    last = text.strip().splitlines()[-1]
-    assert last.startswith("error: process 0 of 2: a step across the processes failed, most likely because "
-                           "another process died"), text[-3000:]
-    assert took < 30
-
-
-def test_a_coordinator_that_dies_ends_the_worker(deaths):
-    # Process 0 served the coordination service: jax's client in process 1 ends the process itself.
-    rc, took, text, _ = deaths[0]
-    assert rc != 0
-    assert "another task died" in text, text[-3000:]
-    assert took < 60
-
-
 def test_a_process_that_never_joins_ends_the_other_within_the_init_timeout(runs):
     rc, text = runs["alone_rc"], runs["alone_log"]
     assert rc != 0
@@ -250,28 +179,85 @@ def test_a_process_that_never_joins_ends_the_other_within_the_init_timeout(runs)
 
 
 @pytest.fixture(scope="module")
-def stops(runs, workdir):
-    """At once: SIGTERM to process 1 of a long two-process run once it is in its loop; and a
-    two-process resume whose checkpoint exists for process 0 but not for process 1 (as on a
-    host without the file). ``{name: ([exit codes], [logs], folder)}``."""
+def ends(runs, workdir):
+    """How runs end, all at once (the compiles come from the cache ``runs`` filled). Three long
+    two-process runs: once in its loop, ``dies1`` (after its first checkpoint) loses process 1
+    to SIGKILL, ``dies0`` process 0, the coordinator, and ``term`` gets SIGTERM at process 1.
+    And ``missing``: a two-process resume whose checkpoint exists for process 0 but not for
+    process 1 (as on a host without the file). Then ``dies1``'s checkpoint is resumed by two
+    processes (``resume``) and run uninterrupted by one process with two devices
+    (``uninterrupted``). Per name: ``{"rc": [...], "log": [...], "out": folder, "took": s}``
+    (``took``: from the signal to the last process's end)."""
+    long_run = [a if a != "20" else "100000" for a in CARGO]
+    out = {k: str(workdir / k) for k in ("dies1", "dies0", "term", "missing", "uninterrupted")}
     found = {}
     with Children(str(workdir / "cache"), str(workdir)) as c:
-        term_out = str(workdir / "term")
-        term = c.pair("term", [a if a != "20" else "100000" for a in CARGO], term_out)
-        port, miss_out = _free_port(), str(workdir / "missing")
+        runs_ = {"dies1": c.pair("dies1", [*long_run, "--checkpoint-every", "10"], out["dies1"]),
+                 "dies0": c.pair("dies0", long_run, out["dies0"]),
+                 "term": c.pair("term", long_run, out["term"])}
+        port = _free_port()
         ckpt = {0: os.path.join(runs["cargo2"], "checkpoint.npz"), 1: str(workdir / "nowhere" / "checkpoint.npz")}
-        miss = [c.start(f"missing.{i}", ["--resume", ckpt[i], "--generations", "30", "--coordinator",
-                                         f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i),
-                                         "--out", miss_out + (".p1" if i else "")]) for i in (0, 1)]
-        _started_loop(c, term, os.path.join(term_out, "history.csv"))
-        term[1].send_signal(signal.SIGTERM)
-        for name, procs, out in (("term", term, term_out), ("missing", miss, miss_out)):
-            found[name] = ([c.wait(p) for p in procs], [c.text(p) for p in procs], out)
+        runs_["missing"] = [c.start(f"missing.{i}", ["--resume", ckpt[i], "--generations", "30", "--coordinator",
+                                                     f"127.0.0.1:{port}", "--num-processes", "2", "--process-id",
+                                                     str(i), "--out", out["missing"] + (".p1" if i else "")])
+                            for i in (0, 1)]
+        # (the file process 0 writes once every process is in the loop, whom to signal, how)
+        when = {"dies1": ("checkpoint.npz", 1, signal.SIGKILL), "dies0": ("history.csv", 0, signal.SIGKILL),
+                "term": ("history.csv", 1, signal.SIGTERM)}
+        sent = {}
+        while len(sent) < len(when):
+            for name, (path, rank, sig) in when.items():
+                file = os.path.join(out[name], path)
+                if name not in sent and os.path.exists(file) and os.path.getsize(file) > 0:
+                    runs_[name][rank].send_signal(sig)
+                    sent[name] = time.monotonic()
+                for p in runs_[name]:
+                    assert name in sent or p.poll() is None, f"{p.name} ended early:\n{c.text(p)[-3000:]}"
+            assert time.monotonic() - runs_["dies1"][0].t0 < BOUND_S, f"not all runs reached their loops: {sent}"
+            time.sleep(0.2)
+        for name, procs in runs_.items():
+            rcs = [c.wait(p, timeout=(time.monotonic() - p.t0) + 60) for p in procs]
+            found[name] = {"rc": rcs, "log": [c.text(p) for p in procs], "out": out[name],
+                           "took": time.monotonic() - sent.get(name, time.monotonic())}
+        resumed = os.path.join(out["dies1"], "checkpoint.npz")
+        with np.load(resumed) as z:
+            total = str(json.loads(str(z["header_json"]))["generation"] + 10)
+        c.ok(c.start("uninterrupted", [*[a if a != "20" else total for a in CARGO], "--out", out["uninterrupted"]],
+                     devices=2),
+             *c.pair("resume", ["--resume", resumed, "--generations", total], out["dies1"]))
+    found["uninterrupted"] = {"out": out["uninterrupted"]}
     return found
 
 
-def test_a_signal_to_one_process_stops_every_process_at_the_same_generation(stops):
-    rcs, logs, out = stops["term"]
+def test_resume_in_two_processes_after_a_death_matches_an_uninterrupted_run(ends, workdir):
+    """The checkpoint process 0 wrote before its peer died, resumed by two processes (every one
+    reads it), against one process x two devices running the same generations uninterrupted."""
+    folder = ends["dies1"]["out"]
+    _assert_same_run(ends["uninterrupted"]["out"], folder)
+    assert not os.path.exists(folder + ".p1")  # process 1 wrote nothing, nor created its --out
+
+
+def test_a_worker_that_dies_ends_process_0_with_one_line(ends):
+    # Process 0's collective fails at once (gloo: connection reset): our one line, exit 1,
+    # without waiting at jax's shutdown barrier for the dead process.
+    rc, text = ends["dies1"]["rc"][0], ends["dies1"]["log"][0]
+    assert rc == 1, text[-3000:]
+    last = text.strip().splitlines()[-1]
+    assert last.startswith("error: process 0 of 2: a step across the processes failed, most likely because "
+                           "another process died"), text[-3000:]
+    assert ends["dies1"]["took"] < 30
+
+
+def test_a_coordinator_that_dies_ends_the_worker(ends):
+    # Process 0 served the coordination service: jax's client in process 1 ends the process itself.
+    rc, text = ends["dies0"]["rc"][1], ends["dies0"]["log"][1]
+    assert rc != 0
+    assert "another task died" in text, text[-3000:]
+    assert ends["dies0"]["took"] < 60
+
+
+def test_a_signal_to_one_process_stops_every_process_at_the_same_generation(ends):
+    rcs, logs, out = ends["term"]["rc"], ends["term"]["log"], ends["term"]["out"]
     assert rcs == [143, 143], logs
     doc, _ = _results(out)
     assert doc["final"]["interrupted"] is True and doc["final"]["signal"] == "SIGTERM"
@@ -282,8 +268,8 @@ def test_a_signal_to_one_process_stops_every_process_at_the_same_generation(stop
     assert not os.path.exists(out + ".p1")
 
 
-def test_a_checkpoint_missing_on_one_host_fails_every_process_with_the_same_line(stops):
-    rcs, logs, out = stops["missing"]
+def test_a_checkpoint_missing_on_one_host_fails_every_process_with_the_same_line(ends):
+    rcs, logs, out = ends["missing"]["rc"], ends["missing"]["log"], ends["missing"]["out"]
     assert rcs == [2, 2], logs
     last = [text.strip().splitlines()[-1] for text in logs]
     assert last[0] == last[1], last
