@@ -140,8 +140,8 @@ def gap_stats(a, b, horizon: int, episodes: int) -> dict:
 
 def make_env(name: str, setting: str, candidates: dict):
     if setting in candidates:
-        return envs.make(name, solver_preset="xml", solver_options=candidates[setting])
-    return envs.make(name, solver_preset=setting)
+        return envs.make(name, backend="mjx", solver_preset="xml", solver_options=candidates[setting])
+    return envs.make(name, backend="mjx", solver_preset=setting)
 
 
 def measure(name: str, setting: str, candidates: dict, episodes: int, horizon: int, x64: bool = False) -> dict:
@@ -186,7 +186,7 @@ def summary_line(name: str, setting: str, rec: dict) -> str:
     return " ".join(parts)
 
 
-def markdown_table(doc: dict, settings=("faithful", "fast")) -> str:
+def markdown_table(doc: dict, settings=("faithful", "fast", "xml")) -> str:
     """docs/fidelity.md's table: per env and setting, episodes past tolerance (random + smooth;
     qpos / qvel) by step 20 and by the horizon, the largest gaps, and the chaos floor beside them."""
     rows = ["| env | setting | past tolerance by step 20 | by step {T} | max gap at 20 | at {T} | chaos floor at 20 "
@@ -217,7 +217,7 @@ def markdown_table(doc: dict, settings=("faithful", "fast")) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--envs", nargs="+", default=list(envs.MUJOCO_ENVS), choices=envs.MUJOCO_ENVS)
-    ap.add_argument("--settings", nargs="*", default=["faithful", "fast"],
+    ap.add_argument("--settings", nargs="*", default=["faithful", "fast", "xml"],
                     help="named solver presets (faithful, fast, xml) to measure")
     ap.add_argument("--candidate", action="append", default=[], metavar="NAME=JSON",
                     help="also measure solver_options JSON on top of the XML's settings, under NAME")
@@ -230,7 +230,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.table:
         with open(args.table, encoding="utf-8") as fh:
-            print(markdown_table(json.load(fh), args.settings or ("faithful", "fast")))
+            print(markdown_table(json.load(fh), args.settings or ("faithful", "fast", "xml")))
         return 0
     candidates = {}
     for text in args.candidate:

@@ -92,7 +92,9 @@ def main(argv=None):
     for seed in args.seeds:
         row = {"seed": seed}
         for setting in args.settings:
-            config = Config(env=args.env, env_options={"backend": "mujoco"}, algorithm="nsga2", seed=seed,
+            # "fast": the solver settings the committed comparison (and the grid) ran on.
+            config = Config(env=args.env, env_options={"backend": "mujoco", "solver_preset": "fast"},
+                            algorithm="nsga2", seed=seed,
                             population_size=args.population_size, generations=args.generations,
                             horizon=args.horizon, progress=False, **SETTINGS[setting])
             t0 = time.perf_counter()

@@ -240,6 +240,32 @@ def markdown_table(paths) -> str:
     return "\n".join(rows + [""] + [f"Measured on: {m}." for m in machines])
 
 
+def measure_all(name, p, preset, args):
+    """Records of every backend for one env, population size and solver preset, with the
+    reference and limits measured on that preset's model."""
+    records = []
+    measured = [(b, measure_jax(name, p, args.horizon, args.reps, b, args.threads, preset))
+                for b in args.backends]
+    env, problem, state, _ = measured[0][1]
+    refs = measure_reference(env, problem, state.population, p, args.horizon, args.threads)
+    ref = refs["reference_batch"]
+    limit = max(refs["limit_rollout"], refs["limit_batch"])
+    for backend, (env, prob, _, a) in measured:
+        records.append({
+            "env": name, "population_size": p, "horizon": args.horizon, "backend": backend,
+            "devices": uses_devices(prob), **a,
+            "solver_preset": env.solver_preset, "solver_options": env.solver_options,
+            "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
+            **{f"{k}_env_steps_per_s": v for k, v in refs.items()},
+            "ratio_to_reference": a["env_steps_per_s"] / ref, "ratio_to_limit": a["env_steps_per_s"] / limit,
+            "ratio_to_replay_limit": (a["env_steps_per_s"] / a["replay_limit_env_steps_per_s"]
+                                      if "replay_limit_env_steps_per_s" in a else None),
+            "threads": args.threads,
+        })
+        print(json.dumps(records[-1]), flush=True)
+    return records
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--envs", nargs="+", default=list(envs.MUJOCO_ENVS))
@@ -248,8 +274,9 @@ def main(argv=None):
     ap.add_argument("--backends", nargs="+", choices=("mjx", "mujoco"), default=["mjx", "mujoco"])
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
-    ap.add_argument("--solver-preset", choices=("faithful", "fast", "xml"),
-                    help="the MuJoCo envs' solver settings (default: the env's, faithful; tables before issue 16: fast)")
+    ap.add_argument("--solver-presets", "--solver-preset", nargs="+", choices=("faithful", "fast", "xml"), default=[None],
+                    help="the MuJoCo envs' solver settings, each measured in turn in this process (default: the "
+                         "env's, faithful; tables before issue 16: fast)")
     ap.add_argument("--out", help="also write the JSON here")
     ap.add_argument("--table", nargs="+", metavar="JSON", help="only print a markdown table of these result files")
     args = ap.parse_args(argv)
@@ -259,25 +286,8 @@ def main(argv=None):
     records = []
     for name in args.envs:
         for p in args.population_sizes:
-            measured = [(b, measure_jax(name, p, args.horizon, args.reps, b, args.threads, args.solver_preset))
-                        for b in args.backends]
-            env, problem, state, _ = measured[0][1]
-            refs = measure_reference(env, problem, state.population, p, args.horizon, args.threads)
-            ref = refs["reference_batch"]
-            limit = max(refs["limit_rollout"], refs["limit_batch"])
-            for backend, (env, prob, _, a) in measured:
-                records.append({
-                    "env": name, "population_size": p, "horizon": args.horizon, "backend": backend,
-                    "devices": uses_devices(prob), **a,
-                    "solver_preset": env.solver_preset, "solver_options": env.solver_options,
-                    "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
-                    **{f"{k}_env_steps_per_s": v for k, v in refs.items()},
-                    "ratio_to_reference": a["env_steps_per_s"] / ref, "ratio_to_limit": a["env_steps_per_s"] / limit,
-                    "ratio_to_replay_limit": (a["env_steps_per_s"] / a["replay_limit_env_steps_per_s"]
-                                              if "replay_limit_env_steps_per_s" in a else None),
-                    "threads": args.threads,
-                })
-                print(json.dumps(records[-1]), flush=True)
+            for preset in args.solver_presets:
+                records += measure_all(name, p, preset, args)
     doc = {"benchmark": "throughput", "records": records,
            "versions": versions()}
     from mppn_jax.checkpoint import emit_json

@@ -18,11 +18,12 @@ safety   ``height_deviation``  ``−|z_torso − z_torso,init|``, the initial he
 =======  ====================  ===========================================================
 
 Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
-(``iterations = 4``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
-§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
-the 20-step tolerances). MJX and C part by step 20 on the same episodes with either preset: float32
-rounding, grown by the env's chaos (C against itself from a 1e-7 change of qpos parts as often),
-not the solver (MJX in float64 equals C to 4e-12 there). The ``"fast"`` preset, the settings of
+(``iterations = 4``) with ``ls_iterations = 8`` instead of MuJoCo's 50, the choice of
+docs/fidelity.md §3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes): MuJoCo C
+steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays as close to C as
+with the XML's own settings (within the 20-step tolerances). MJX and C part by step 20 on the
+same episodes with every setting: float32 rounding, grown by the env's chaos (C against itself
+from a 1e-7 change of qpos parts as often), not the solver (MJX in float64 equals C to 4e-12). The ``"fast"`` preset, the settings of
 every run before issue 16 (the committed grid included), and how it was chosen:
 
 Fast preset: Newton with ``iterations = 3``,
@@ -63,7 +64,7 @@ class HalfCheetah(MujocoEnv):
     frame_skip = 5
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
     # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
-    solver_presets = {"faithful": {}, "fast": {"iterations": 3, "ls_iterations": 4}}
+    solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 3, "ls_iterations": 4}}
     alpha = 0.1
     party_names = ("efficiency", "safety")
     objectives = (

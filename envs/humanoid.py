@@ -41,9 +41,10 @@ tendons. So ``contact_force`` measures the foot–floor forces only, and a falle
 body sinks through the floor, resting on its feet (healthy term 0 from then on, as in v4).
 
 Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
-(``iterations = 8``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
-§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
-the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 13
+(``iterations = 8``) with ``ls_iterations = 8`` instead of MuJoCo's 50, the choice of
+docs/fidelity.md §3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes): MuJoCo C
+steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays as close to C as
+with the XML's own settings (within the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 13
 of 20 by step 20 (the chaos floor is 1e-5 in qpos). The ``"fast"`` preset, the settings of every
 run before issue 16 (the committed grid included), and how it was chosen:
 
@@ -101,7 +102,7 @@ class Humanoid(MujocoEnv):
     frame_skip = 5
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
     # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
-    solver_presets = {"faithful": {}, "fast": {"iterations": 2, "ls_iterations": 4}}
+    solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 2, "ls_iterations": 4}}
     reset_noise = (1e-2, 1e-2)
     alpha = 0.1
     healthy_reward = 5.0

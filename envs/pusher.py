@@ -36,9 +36,10 @@ for episode means). The object body sits 4.8 cm above the goal body in the XML (
 ``object_goal_distance ≤ −0.048`` even with the object on the goal.
 
 Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
-(``iterations = 20``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
-§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
-the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
+(``iterations = 20``) with ``ls_iterations = 8`` instead of MuJoCo's 50, the choice of
+docs/fidelity.md §3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes): MuJoCo C
+steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays as close to C as
+with the XML's own settings (within the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
 committed grid included), and how it was chosen:
 
 Fast preset: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 20``,
@@ -102,7 +103,7 @@ class Pusher(MujocoEnv):
     frame_skip = 5
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
     # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
-    solver_presets = {"faithful": {}, "fast": {"iterations": 2, "ls_iterations": 4}}
+    solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 2, "ls_iterations": 4}}
     physics_fields = ("qpos", "qvel", "xpos")
     reset_noise = (0.0, 5e-3)
     alpha = 0.1

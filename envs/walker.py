@@ -33,9 +33,10 @@ safety   ``pitch``                  ``−|θ|``, ``θ = qpos[2]`` (the ``rooty``
 =======  =========================  ======================================================
 
 Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<option>``
-(``iterations = 4``, ``ls_iterations = 50``), the floor of the measured choice of docs/fidelity.md
-§3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes, MJX against MuJoCo C within
-the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 2
+(``iterations = 4``) with ``ls_iterations = 8`` instead of MuJoCo's 50, the choice of
+docs/fidelity.md §3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes): MuJoCo C
+steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays as close to C as
+with the XML's own settings (within the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 2
 of 20 by step 20 (a truncated line search; the chaos floor is 2e-6). The ``"fast"`` preset, the
 settings of every run before issue 16 (the committed grid included), and how it was chosen:
 
@@ -95,7 +96,7 @@ class Walker(MujocoEnv):
     frame_skip = 4
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
     # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
-    solver_presets = {"faithful": {}, "fast": {"iterations": 4, "ls_iterations": 4}}
+    solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 4, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)
     alpha = 1e-3
     party_names = ("efficiency", "safety")

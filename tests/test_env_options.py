@@ -146,13 +146,16 @@ SOLVER_KEYS = ("iterations", "ls_iterations", "tolerance", "ls_tolerance", "time
 # The settings every MP-MuJoCo run used before issue 16 (and the committed grid): the "fast" preset.
 FAST = {"mp_halfcheetah": (3, 4), "mp_hopper": (3, 4), "mp_walker": (4, 4), "mp_swimmer": (2, 4),
         "mp_pusher": (2, 4), "mp_humanoid": (2, 4)}
+# "faithful" (the default): the XML's own settings with 8 line-search iterations instead of MuJoCo's 50
+# (docs/fidelity.md §3: with 8, MuJoCo C steps the XML's trajectories bit for bit on the measured episodes).
+FAITHFUL_LS_ITERATIONS = 8
 
 
 @pytest.mark.parametrize("name", envs.MUJOCO_ENVS)
 def test_solver_presets_resolve_over_the_xml(name):
     """"xml" is the file's own settings (MuJoCo loading the file is the oracle); "fast" the
-    pre-issue-16 iteration counts over them; "faithful" (the default) is never below the XML's
-    (as many iterations or more, no looser tolerance); ``solver_options`` set single fields on
+    pre-issue-16 iteration counts over them; "faithful" (the default) the XML's with 8
+    line-search iterations (no fewer Newton iterations, no looser tolerance); ``solver_options`` set single fields on
     top of any preset; the ``mujoco`` backend loads the same settings."""
     import mujoco
 
@@ -166,14 +169,43 @@ def test_solver_presets_resolve_over_the_xml(name):
     assert (fast.iterations, fast.ls_iterations) == FAST[name]
     assert (fast.tolerance, fast.timestep, fast.solver) == (xml.tolerance, xml.timestep, xml.solver)
     default = opt()
-    assert default.iterations >= xml.iterations and default.ls_iterations >= xml.ls_iterations
-    assert default.tolerance <= xml.tolerance and default.ls_tolerance <= xml.ls_tolerance
+    assert (default.iterations, default.ls_iterations) == (xml.iterations, FAITHFUL_LS_ITERATIONS)
+    assert (default.tolerance, default.ls_tolerance) == (xml.tolerance, xml.ls_tolerance)
     assert (default.timestep, default.solver, default.cone, default.integrator) == \
            (xml.timestep, xml.solver, xml.cone, xml.integrator)
     over = opt(solver_preset="fast", solver_options={"iterations": 7})
     assert (over.iterations, over.ls_iterations) == (7, FAST[name][1])
     native = envs.make(name, solver_preset="fast", backend="mujoco", nthread=1, native_call="callback").native.model
     assert (native.opt.iterations, native.opt.ls_iterations) == FAST[name]
+
+
+@pytest.mark.parametrize("name", envs.MUJOCO_ENVS)
+def test_faithful_is_the_xmls_physics_in_mujoco_c(name):
+    """MuJoCo C (the oracle, no JAX) steps the same trajectories with "faithful" as with the
+    XML's own settings: 4 episodes of 100 control steps from noisy reset states under uniform
+    random controls, on seeds the benchmark does not use (docs/fidelity.md §3: the line search
+    never needs more than 8 iterations there)."""
+    import mujoco
+
+    faithful, xml = envs.make(name).mj_model, envs.make(name, solver_preset="xml").mj_model
+    skip = envs.make(name).frame_skip
+    rng = np.random.default_rng(2026)
+    lo, hi = xml.actuator_ctrlrange[:, 0], xml.actuator_ctrlrange[:, 1]
+    for _ in range(4):
+        qpos = xml.qpos0 + rng.uniform(-0.1, 0.1, xml.nq)
+        qvel = rng.uniform(-0.1, 0.1, xml.nv)
+        ctrls = rng.uniform(lo, hi, (100, xml.nu))
+        traj = []
+        for model in (faithful, xml):
+            data = mujoco.MjData(model)
+            data.qpos[:], data.qvel[:] = qpos, qvel
+            out = []
+            for ctrl in ctrls:
+                data.ctrl[:] = ctrl
+                mujoco.mj_step(model, data, nstep=skip)
+                out.append(np.concatenate([data.qpos, data.qvel]))
+            traj.append(np.array(out))
+        np.testing.assert_allclose(traj[0], traj[1], rtol=0, atol=1e-9, err_msg=name)
 
 
 def test_results_record_the_resolved_solver_settings():
