@@ -14,6 +14,11 @@ with the negotiated front highlighted, the ε trajectory).
     python benchmarks/experiments.py run --preset short --envs mp_halfcheetah mp_swimmer \\
         --algorithms mppn mpnds --seeds 0 1 2 --backend mujoco --out results/short
     python benchmarks/experiments.py report --out results/short
+    python benchmarks/experiments.py run --ray HEAD:6379 --cpus-per-cell 2 ...   # on a Ray cluster
+
+``run --ray [ADDRESS]`` runs the same per-cell function as Ray tasks (``benchmarks/ray_grid.py``;
+the ``cluster`` extra): identical cells, a failed cell retried once and then reported while the
+others go on (exit status 1), docs/scale.md.
 
 Envs: any registered name; ``mp_ftn5`` / ``mp_ftn6`` / ``mp_ftn7`` are MP-FTN at that depth.
 """
@@ -26,6 +31,7 @@ import json
 import os
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -94,18 +100,19 @@ def cell_name(env_name: str, algorithm: str, seed: int, setting: str = "recommen
     return f"{env_name}__{algorithm}{tag}__s{seed}"
 
 
-def run_cell(config: Config, env_name: str, params_path: str | None = None) -> dict:
-    """Run one cell; with ``params_path`` also write the front's policies there (npz)."""
+def run_cell(config: Config, env_name: str) -> tuple[dict, dict]:
+    """Run one cell: ``(record, arrays)``, the cell's JSON record and the front's policies (the
+    npz's arrays)."""
     t0 = time.perf_counter()
     r = evolve(config)
     f, h, c = r.final, r.history, r.config
     true = f.get("true_front")
     front = np.asarray(r.front_objectives)
-    if params_path:
-        extra = {} if r.front_norm is None else {"obs_mean": r.front_norm["mean"], "obs_std": r.front_norm["std"]}
-        atomic_savez(params_path, params=r.front_params, objectives=r.front_objectives,
-                     consensus_indices=r.consensus_indices, **extra)
-    return {
+    extra = {} if r.front_norm is None else {"obs_mean": r.front_norm["mean"], "obs_std": r.front_norm["std"]}
+    # numpy, not jax arrays: a Ray task returns them to the driver, which writes the npz.
+    arrays = {k: np.asarray(v) for k, v in dict(params=r.front_params, objectives=r.front_objectives,
+                                                consensus_indices=r.consensus_indices, **extra).items()}
+    record = {
         "env": env_name, "algorithm": config.algorithm, "seed": config.seed,
         "config": c.to_dict(),
         "objective_names": list(r.problem.objective_names),
@@ -135,30 +142,98 @@ def run_cell(config: Config, env_name: str, params_path: str | None = None) -> d
         "front_objectives": front.tolist(),
         "versions": versions(),
     }
+    return record, arrays
 
 
-def cmd_run(args) -> None:
-    os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
+class Job(NamedTuple):
+    """One cell of the grid: its file name and the config it runs (built, so checked, by the driver)."""
+
+    name: str  # OUT/cells/<name>.json
+    env_name: str
+    preset: str
+    setting: str
+    config: Config
+
+
+def grid_jobs(args) -> list[Job]:
+    """Every cell of the grid ``args`` names, in the serial runner's order (env, setting, algorithm, seed)."""
     for name, text in args.setting_json or []:
         SETTINGS[name] = json.loads(text)
     unknown = [s for s in args.settings if s not in SETTINGS]
     if unknown:
         raise SystemExit(f"--settings: unknown {unknown}; allowed: {sorted(SETTINGS)} (or define one with --setting-json)")
-    for env_name in args.envs:
-        for setting in args.settings:
-            for alg in args.algorithms:
-                for seed in args.seeds:
-                    base = os.path.join(args.out, "cells", cell_name(env_name, alg, seed, setting))
-                    if os.path.exists(base + ".json"):
-                        print(f"skip {base}.json (done)", flush=True)
-                        continue
-                    config = cell_config(env_name, alg, seed, args.preset, args.backend, args.epsilon_init, setting)
-                    cell = run_cell(config, env_name, params_path=base + ".npz")
-                    cell["preset"], cell["setting"] = args.preset, setting
-                    atomic_write_json(base + ".json", cell)
-                    print(json.dumps({k: cell[k] for k in ("env", "algorithm", "setting", "seed", "mphv", "mpsp",
-                                                            "front_size", "consensus_size", "front_fraction",
-                                                            "front_max", "wall_s")}), flush=True)
+    return [Job(cell_name(env_name, alg, seed, setting), env_name, args.preset, setting,
+                cell_config(env_name, alg, seed, args.preset, args.backend, args.epsilon_init, setting))
+            for env_name in args.envs for setting in args.settings for alg in args.algorithms for seed in args.seeds]
+
+
+def with_threads(config: Config, threads: int | None) -> Config:
+    """``config`` with MuJoCo C on ``threads`` threads (MP-MuJoCo on ``backend="mujoco"``; others as they are).
+
+    A Ray task gets a share of a node's cores, while MuJoCo C's default is every core of the
+    machine; the thread count does not change results (docs/fidelity.md)."""
+    if threads is None or config.env_options.get("backend") != "mujoco":
+        return config
+    return config.replace(env_options={**config.env_options, "nthread": int(threads)})
+
+
+def compute_cell(job: Job, threads: int | None = None) -> tuple[dict, dict]:
+    """The grid's per-cell function, the same for the serial runner and a Ray task:
+    ``(record, arrays)`` of :func:`run_cell`, the record tagged with its preset and setting.
+
+    Args:
+        job: the cell.
+        threads: the CPUs the cell may use (a Ray task's ``--cpus-per-cell``); ``None``: the
+            serial runner's default, every core."""
+    record, arrays = run_cell(with_threads(job.config, threads), job.env_name)
+    record["preset"], record["setting"] = job.preset, job.setting
+    return record, arrays
+
+
+def cell_path(out: str, job: Job) -> str:
+    """``OUT/cells/<name>``, without the extension."""
+    return os.path.join(out, "cells", job.name)
+
+
+def write_cell(out: str, job: Job, record: dict, arrays: dict) -> None:
+    """Write a cell atomically: the front's npz, then its JSON (whose presence marks the cell done)."""
+    base = cell_path(out, job)
+    atomic_savez(base + ".npz", **arrays)
+    atomic_write_json(base + ".json", record)
+
+
+def summary(record: dict) -> str:
+    """The one JSON line printed when a cell finishes."""
+    return json.dumps({k: record[k] for k in ("env", "algorithm", "setting", "seed", "mphv", "mpsp", "front_size",
+                                              "consensus_size", "front_fraction", "front_max", "wall_s")})
+
+
+def run_serial(jobs: list[Job], out: str) -> None:
+    """Run the unfinished cells one after another in this process."""
+    for job in jobs:
+        base = cell_path(out, job)
+        if os.path.exists(base + ".json"):
+            print(f"skip {base}.json (done)", flush=True)
+            continue
+        record, arrays = compute_cell(job)
+        write_cell(out, job, record, arrays)
+        print(summary(record), flush=True)
+
+
+def cmd_run(args) -> int:
+    """Run (or resume) the grid; the number of cells that failed (only Ray reports failures: the
+    serial runner stops at the first)."""
+    os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
+    jobs = grid_jobs(args)
+    if args.ray is None:
+        run_serial(jobs, args.out)
+        return 0
+    from benchmarks import ray_grid
+
+    failed = ray_grid.run(jobs, args.out, compute_cell, write_cell, address=args.ray or None,
+                          cpus_per_cell=args.cpus_per_cell, is_done=lambda job: os.path.exists(cell_path(args.out, job) + ".json"),
+                          summary=summary)
+    return len(failed)
 
 
 # ---- report -------------------------------------------------------------------------------
@@ -429,10 +504,38 @@ def main(argv=None):
     run.add_argument("--setting-json", nargs=2, action="append", metavar=("NAME", "JSON"),
                      help='define a setting, e.g. de_cr01 \'{"variation": "de", "CR": 0.1}\'')
     run.add_argument("--out", required=True)
+    run.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                     help="run the cells as Ray tasks (the cluster extra): on a local Ray over this machine's cores, "
+                          "or on the cluster at ADDRESS (e.g. HEAD:6379, or auto); docs/scale.md")
+    run.add_argument("--cpus-per-cell", type=_positive_int, metavar="N",
+                     help="with --ray: CPUs (JAX devices and MuJoCo C threads) per cell (default: this machine's "
+                          "cores, what a serial cell uses)")
     rep = sub.add_parser("report", help="tables and figures from the finished cells")
     rep.add_argument("--out", required=True)
     args = ap.parse_args(argv)
-    cmd_run(args) if args.command == "run" else cmd_report(args)
+    if args.command == "report":
+        return cmd_report(args)
+    if args.cpus_per_cell is not None and args.ray is None:
+        ap.error("--cpus-per-cell: needs --ray (the serial runner uses every core)")
+    from mppn_jax.errors import ConfigError
+
+    try:
+        failed = cmd_run(args)
+    except ConfigError as e:  # e.g. --ray without Ray installed: one line, exit status 2
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    if failed:
+        sys.exit(1)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"got {text!r}; allowed: an integer >= 1")
+    return n
 
 
 if __name__ == "__main__":
