@@ -93,7 +93,9 @@ def connect(address: Optional[str], num_cpus: Optional[int] = None) -> bool:
     else:
         from mppn_jax.devices import cores
 
-        ray.init(num_cpus=num_cpus or cores(), include_dashboard=False)
+        # address="local": a new Ray of our own, never a cluster that RAY_ADDRESS or a
+        # leftover /tmp/ray/ray_current_cluster names (ray.init()'s default would join it).
+        ray.init(address="local", num_cpus=num_cpus or cores(), include_dashboard=False)
     return True
 
 

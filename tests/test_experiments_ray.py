@@ -43,7 +43,8 @@ def experiments():
 def local_ray():
     faulthandler.dump_traceback_later(540, exit=True)  # never hang CI (Ray's processes die with us)
     try:
-        ctx = ray.init(num_cpus=2, include_dashboard=False)
+        # address="local": our own Ray, even where another cluster left /tmp/ray/ray_current_cluster.
+        ctx = ray.init(address="local", num_cpus=2, include_dashboard=False)
         assert ctx.address_info["node_ip_address"] == "127.0.0.1"
         yield ctx
     finally:
