@@ -14,7 +14,10 @@ otherwise split every core among its devices while other cells run beside it.
 
 A cell whose task raises, or whose worker dies, is submitted once more; if that fails too, it
 is reported (a line, and ``OUT/failed/<cell>.json`` naming the error) and the others go on.
-Progress is one line per change: a cell started, done, retried or failed, with the counts.
+Progress is one line per change: a cell started, done, retried or failed, with the counts. A
+cell counts as running from its start until the driver sees it end, so for a moment after a
+cell ends (longer when its worker died) the count can include it beside the cell that took its
+CPUs; Ray itself never runs more tasks than the CPUs hold.
 """
 
 from __future__ import annotations
@@ -171,12 +174,13 @@ def run(jobs: Sequence, out: str, cell_fn: Callable, write_fn: Callable, *, is_d
             f"({len(jobs) - len(todo)} done before)")
         t0 = {}
         while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            for key in ray.get(starts.drain.remote()):
-                if key not in ended:  # a start can arrive after its end: it is not waited on
-                    running.add(key)
-                    t0[key] = time.monotonic()
-                    status(f"started {key[0]}" + (f" (attempt {key[1]})" if key[1] > 1 else ""))
+            ray.wait(list(pending), num_returns=1, timeout=1.0)  # until a cell ends, or a second
+            new = ray.get(starts.drain.remote())
+            # Every cell ended by now (one ray.wait returns one even when two ended at once),
+            # asked after the starts and handled before them, so that a start is rarely counted
+            # beside the cell whose CPUs it took. Rarely, not never: Ray hands a worker's CPUs on
+            # before the driver sees its result, and a dead worker's failure arrives later still.
+            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0)
             for ref in ready:
                 job, attempt = pending.pop(ref)
                 key = (job.name, attempt)
@@ -204,6 +208,11 @@ def run(jobs: Sequence, out: str, cell_fn: Callable, write_fn: Callable, *, is_d
                 status(f"done {job.name}" + (f" in {time.monotonic() - t0[key]:.1f} s" if key in t0 else ""))
                 if summary(record):
                     log(summary(record))
+            for key in new:  # after the ends: a start can arrive with or after its own end (not waited on)
+                if key not in ended:
+                    running.add(key)
+                    t0[key] = time.monotonic()
+                    status(f"started {key[0]}" + (f" (attempt {key[1]})" if key[1] > 1 else ""))
         if failed:
             log(f"ray: {len(failed)} of {len(todo)} cells failed: " + ", ".join(name for name, _ in failed)
                 + f" (see {os.path.join(out, 'failed')})")

@@ -14,6 +14,7 @@ import json
 import os
 import re
 import sys
+import time
 import uuid
 
 import numpy as np
@@ -69,29 +70,37 @@ def on_ray(experiments, local_ray, tmp_path_factory):
     real = experiments.compute_cell
 
     def flaky(job, threads):  # runs in a Ray worker (pickled by value, with ``real``)
-        open(os.path.join(marks, f"{job.name}.{uuid.uuid4().hex}"), "w").close()
+        mark = os.path.join(marks, f"{job.name}.{uuid.uuid4().hex}")
+        with open(mark, "w") as f:
+            f.write(repr(time.time()))  # when the attempt began, and (below) ended, on the worker
         attempt = sum(f.startswith(job.name + ".") for f in os.listdir(marks))
         if job.name.endswith("__s1") and attempt == 1:
             os._exit(3)
         if job.name.endswith("__s3"):
             raise RuntimeError("injected: s3 always fails")
         assert threads == 1
-        return real(job, threads)
+        try:
+            return real(job, threads)
+        finally:
+            with open(mark, "a") as f:
+                f.write(" " + repr(time.time()))
 
     log = io.StringIO()  # capsys is function-scoped: the module's fixture captures by hand
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(log):
         mp.setattr(experiments, "compute_cell", flaky)
         with pytest.raises(SystemExit) as exit_info:
             experiments.main(GRID + ["--seeds", "0", "1", "2", "3", "--out", out, "--ray", "--cpus-per-cell", "1"])
-    attempts = {}
+    attempts, spans = {}, []
     for f in os.listdir(marks):
         name = f.rsplit(".", 1)[0]
         attempts[name] = attempts.get(name, 0) + 1
-    return out, exit_info.value.code, log.getvalue(), attempts
+        times = [float(t) for t in open(os.path.join(marks, f)).read().split()]
+        spans.append((times[0], times[-1]))  # a crashed or raising attempt ends where it began
+    return out, exit_info.value.code, log.getvalue(), attempts, spans
 
 
 def test_ray_cells_equal_the_serial_runners(on_ray, serial):  # Ray starts before JAX runs here
-    out, _, _, _ = on_ray
+    out, *_ = on_ray
     for seed in (0, 1, 2):
         name = f"mp_cargorobot__mppn__s{seed}"
         a = json.load(open(os.path.join(serial, "cells", name + ".json")))
@@ -106,7 +115,7 @@ def test_ray_cells_equal_the_serial_runners(on_ray, serial):  # Ray starts befor
 
 
 def test_a_failed_cell_is_retried_once_then_reported_and_the_rest_finish(on_ray):
-    out, code, log, attempts = on_ray
+    out, code, log, attempts, spans = on_ray
     assert code == 1
     assert attempts == {f"mp_cargorobot__mppn__s{s}": n for s, n in ((0, 1), (1, 2), (2, 1), (3, 2))}
     assert "retrying mp_cargorobot__mppn__s1 after WorkerCrashedError: The worker died unexpectedly" in log
@@ -119,15 +128,19 @@ def test_a_failed_cell_is_retried_once_then_reported_and_the_rest_finish(on_ray)
     assert record["cell"] == "mp_cargorobot__mppn__s3" and record["attempts"] == 2
     assert record["error"] == "RuntimeError: injected: s3 always fails"
     assert os.listdir(os.path.join(out, "failed")) == ["mp_cargorobot__mppn__s3.json"]
-    # Progress: one line per change, never more cells running than the 2 CPUs hold.
+    # Never more attempts at once, by the workers' own clocks, than the 2 CPUs hold (one each).
+    assert len(spans) == 6
+    assert max(sum(b <= t < e for b, e in spans) for t, _ in spans) <= 2
+    # Progress: one line per change. (Its running count may include, for a moment, a cell that
+    # has just ended: the driver learns of an end after Ray has handed the CPUs on.)
     counts = [tuple(map(int, m)) for m in re.findall(r"\| (\d+) done, (\d+) running, (\d+) queued, (\d+) failed", log)]
     assert counts[-1] == (3, 0, 0, 1)
-    assert max(c[1] for c in counts) <= 2
+    assert all(sum(c) == 4 for c in counts)  # every cell counted once in every line
     assert sum("started mp_cargorobot__mppn__s" in line for line in log.splitlines()) <= 6  # 4 cells, 2 retries
 
 
 def test_a_second_run_skips_the_finished_cells(experiments, on_ray, capsys):
-    out, _, _, _ = on_ray
+    out, *_ = on_ray
     cells = os.path.join(out, "cells")
     before = {f: os.stat(os.path.join(cells, f)).st_mtime_ns for f in os.listdir(cells)}
     capsys.readouterr()

@@ -118,11 +118,12 @@ def test_tiny_evolve_same_seed_same_result():
     np.testing.assert_array_equal(a.history["mphv"], b.history["mphv"])
     c = evolve(Config(**{**TINY, "seed": 1}))
     assert not np.array_equal(a.fitness, c.fitness)
-    # results.json records the solver settings the run stepped (the default preset's, the XML's).
+    # results.json records the solver settings the run stepped: the default preset's, the XML's
+    # Newton iterations with the line search capped at 8 (docs/fidelity.md §3).
     solver = a.to_json()["problem"]["solver"]
     xml = mujoco.MjModel.from_xml_path(brax_asset(envs.make(ENV, solver_preset="xml").xml)).opt
-    assert solver["preset"] == "faithful" and (solver["iterations"], solver["ls_iterations"]) == \
-        (xml.iterations, xml.ls_iterations)
+    assert solver["preset"] == "faithful" and (solver["iterations"], solver["ls_iterations"]) == (xml.iterations, 8)
+    assert xml.ls_iterations == 50  # the XML's own cap, which faithful lowers
 
 
 @pytest.mark.parametrize("options, needle", [
