@@ -50,6 +50,10 @@ class Policy:
         prepare: ``θ -> params`` (the layer pytree); with ``apply_prepared`` it lets a rollout
             unflatten θ once per episode instead of once per step.
         apply_prepared: ``(params, obs) -> action``; ``apply(θ, o) == apply_prepared(prepare(θ), o)``.
+        apply_raw: ``(params, obs) -> output`` of the network before the action map: the
+            logits (discrete) or the pre-``tanh`` values (continuous). A stochastic head
+            (``mppn_jax.ppo``) builds its distribution on it, so that the deterministic
+            ``apply`` is the distribution's mode.
     """
 
     num_params: int
@@ -57,6 +61,7 @@ class Policy:
     apply: Callable[[jax.Array, jax.Array], jax.Array]
     prepare: Callable[[jax.Array], object]
     apply_prepared: Callable[[object, jax.Array], jax.Array]
+    apply_raw: Callable[[object, jax.Array], jax.Array] = None
 
 
 def make_policy(
@@ -104,4 +109,4 @@ def make_policy(
         return apply_prepared(unravel(theta), obs)
 
     return Policy(num_params=int(flat_template.shape[0]), init=init, apply=apply, prepare=unravel,
-                  apply_prepared=apply_prepared)
+                  apply_prepared=apply_prepared, apply_raw=module.apply)

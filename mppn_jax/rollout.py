@@ -30,6 +30,51 @@ def population_sharding(num_members: int):
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("members"))
 
 
+def map_members(env, fn, num_rows: int, *args, shard: bool = True):
+    """``jax.vmap(fn)(*args)`` over a leading axis of ``num_rows`` member rollouts, split over
+    all devices when there are several and they divide the rows (``population_sharding``).
+
+    The one path every rollout of the engine takes, the evaluation's (``make_rollout``) and the
+    PPO data collection's (``mppn_jax.ppo``), so both step the env alike (``env.split_over``
+    for host-stepped physics, the same shardings).
+
+    Args:
+        env: the ``envs.Env`` stepped inside ``fn`` (its ``shardable`` and ``split_over``).
+        fn: one row's function; every leaf of every argument has the leading row axis.
+        num_rows: the rows (static).
+        *args: ``fn``'s arguments, batched over the rows.
+        shard: split the rows over the devices when possible.
+
+    Returns:
+        ``fn``'s outputs, batched over the rows, whole on every device.
+    """
+    sharding = population_sharding(num_rows) if shard and getattr(env, "shardable", True) else None
+    if sharding is None:
+        return jax.vmap(fn)(*args)
+    # Split the members over all devices (on CPU: one per core with
+    # --xla_force_host_platform_device_count); each member's rollout is independent.
+    # shard_map, not a sharding constraint on one global vmap: a batched while_loop
+    # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
+    # every solver iteration, which synchronises them several times per physics step.
+    # check_vma=False: MJX's lax.cond branches mix per-device and replicated values.
+    spec = sharding.spec
+    sharded = jax.shard_map(jax.vmap(fn), mesh=sharding.mesh, in_specs=(spec,) * len(args),
+                            out_specs=spec, check_vma=False)
+    # Everything but the rollout whole on every device: each device takes its members out
+    # of whole inputs (no communication) and one all-gather brings the episode results
+    # back. Left to itself, the partitioner splits the variation before the rollout and
+    # ranking, selection and archive after it, and moves them between the devices: dozens
+    # of collectives per generation, some the size of the population's parameters, each a
+    # network round trip when the devices belong to several processes.
+    whole = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
+    args = jax.lax.with_sharding_constraint(args, whole)
+    # Each process steps only its own shards: a host-stepped env shares this process's
+    # threads among its local devices, not the whole mesh's.
+    with env.split_over(len(sharding.addressable_devices)):  # shard_map traces its body here
+        out = sharded(*args)
+    return jax.lax.with_sharding_constraint(out, whole)
+
+
 def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1, shard: bool = True,
                  obs_norm: bool = False):
     """Build the population's evaluation for ``env`` and ``policy``.
@@ -81,31 +126,7 @@ def make_rollout(env, policy: Policy, horizon: int, episodes_per_member: int = 1
         return f if norm is None else (f, stats)
 
     def run(fn, p, *args):
-        sharding = population_sharding(p * episodes_per_member) if shard and getattr(env, "shardable", True) else None
-        if sharding is None:
-            return jax.vmap(fn)(*args)
-        # Split the members over all devices (on CPU: one per core with
-        # --xla_force_host_platform_device_count); each member's rollout is independent.
-        # shard_map, not a sharding constraint on one global vmap: a batched while_loop
-        # (MJX's solver) would otherwise all-reduce its loop predicate over the devices in
-        # every solver iteration, which synchronises them several times per physics step.
-        # check_vma=False: MJX's lax.cond branches mix per-device and replicated values.
-        spec = sharding.spec
-        sharded = jax.shard_map(jax.vmap(fn), mesh=sharding.mesh, in_specs=(spec,) * len(args),
-                                out_specs=spec, check_vma=False)
-        # Everything but the rollout whole on every device: each device takes its members out
-        # of whole inputs (no communication) and one all-gather brings the episode results
-        # back. Left to itself, the partitioner splits the variation before the rollout and
-        # ranking, selection and archive after it, and moves them between the devices: dozens
-        # of collectives per generation, some the size of the population's parameters, each a
-        # network round trip when the devices belong to several processes.
-        whole = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
-        args = jax.lax.with_sharding_constraint(args, whole)
-        # Each process steps only its own shards: a host-stepped env shares this process's
-        # threads among its local devices, not the whole mesh's.
-        with env.split_over(len(sharding.addressable_devices)):  # shard_map traces its body here
-            out = sharded(*args)
-        return jax.lax.with_sharding_constraint(out, whole)
+        return map_members(env, fn, p * episodes_per_member, *args, shard=shard)
 
     def flat(key, params):
         p = params.shape[0]
@@ -187,4 +208,6 @@ def env_problem(
         info={"horizon": horizon, "episodes_per_member": episodes_per_member, "policy": policy,
               "shardable": bool(getattr(env, "shardable", True))},
         uncounted_flops=uncounted_flops,
+        env=env,
+        policy=pol,
     )
