@@ -90,8 +90,12 @@ def cell_config(env_name, algorithm, seed, preset, backend, epsilon_init, settin
         budget["horizon"] = None  # their episodes have a natural length
     # A setting may override the budget too (e.g. more episodes per member, fewer generations).
     fields = {**budget, **SETTINGS[setting]}
-    # count_flops: the report's FLOPs table (Table 6) reads each cell's flops_per_run.
-    return Config(env=env, env_options=options, algorithm=algorithm, seed=seed, progress=False, count_flops=True,
+    # count_flops: the report's FLOPs table (Table 6) reads each cell's flops_per_run (not
+    # counted for a policy-gradient hybrid, whose PPO loops XLA's analysis would count once).
+    from mppn_jax import algorithms
+
+    counted = not algorithms.get(algorithm).policy_gradient
+    return Config(env=env, env_options=options, algorithm=algorithm, seed=seed, progress=False, count_flops=counted,
                   epsilon_init=tuple(epsilon_init) if epsilon_init else 0.5, **fields)
 
 
@@ -495,7 +499,8 @@ def main(argv=None):
     run = sub.add_parser("run", help="run (or resume) the grid")
     run.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
     run.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS))
-    run.add_argument("--algorithms", nargs="+", choices=algorithms.names(), default=list(algorithms.names()))
+    # The default grid: every ranking (the MOPPO hybrid runs at its own budget: benchmarks/moppo_table5.py).
+    run.add_argument("--algorithms", nargs="+", choices=algorithms.names(), default=list(algorithms.rankings()))
     run.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     run.add_argument("--backend", choices=("mjx", "mujoco"), default="mujoco", help="MP-MuJoCo physics")
     run.add_argument("--epsilon-init", type=float, nargs="+", help="initial negotiation vector, one per party")

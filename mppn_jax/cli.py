@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="physics of the MP-MuJoCo envs: auto (default: mujoco on CPU, mjx on GPU/TPU), mjx (XLA) "
              "or mujoco (MuJoCo C threads)",
     )
-    run.add_argument("--algorithm", choices=algorithms.names(), help="ranking: mppn (paper), mpnds (ablation) or a baseline (docs/method.md §8)")
+    run.add_argument("--algorithm", choices=algorithms.names(), help="ranking: mppn (paper), mpnds (ablation), a baseline (docs/method.md §8) or mppn_moppo, mppn with PPO (§10; its knobs: --config)")
     run.add_argument(
         "--epsilon-init", type=float, nargs="+", metavar="EPS",
         help="initial negotiation vector, one value or one per party (e.g. 0.8 0.2; docs/method.md §8)",

@@ -97,6 +97,30 @@ class Config:
         count_flops: count the generation step's FLOPs (XLA cost analysis) into
             ``Result.flops``; it compiles the step once more on its own (cached per problem and
             structure), and that compile time is reported as ``timing["flops_compile_s"]``.
+        moppo_members: S, offspring refined by PPO per generation (1..population_size). This
+            field and those below configure the MOPPO hybrid (``algorithm="mppn_moppo"``,
+            docs/method.md §10); other algorithms ignore them, and they are checked all the same.
+        moppo_subset: ``"consensus"`` (the offspring of the current consensus first, then of
+            the best-ranked parents) or ``"best"`` (the best-ranked parents' only).
+        moppo_party: ``"least_improved"`` (the party whose HV rose least last generation) or
+            ``"round_robin"``.
+        ppo_iterations: rollout + update rounds per generation (>= 1).
+        ppo_envs: episodes each refined member runs side by side per round (>= 1).
+        ppo_horizon: steps per round and episode; ``None`` = min(horizon, 128); at most the
+            run's horizon.
+        ppo_epochs: passes over a round's data (>= 1).
+        ppo_minibatches: minibatches per epoch, a divisor of ``ppo_envs × ppo_horizon``.
+        ppo_learning_rate: Adam's step size (> 0).
+        ppo_clip: c of the clipped surrogate, in (0, 1).
+        ppo_gamma: discount γ, in (0, 1).
+        ppo_lambda: GAE λ, in [0, 1].
+        ppo_max_grad_norm: global-norm gradient clip (> 0).
+        ppo_value_coef, ppo_entropy_coef: loss weights of the critic and the entropy (>= 0).
+        ppo_init_log_std: the Gaussian head's initial log σ (a number; continuous actions).
+
+    PPO's env steps, ``moppo_members × ppo_iterations × ppo_envs × ppo_horizon`` per
+    generation, count towards ``final["env_steps"]`` (``ppo_env_steps`` beside
+    ``de_env_steps``).
     """
 
     env: str = "mp_cargorobot"
@@ -137,6 +161,22 @@ class Config:
     progress: bool = True
     count_flops: bool = False
     tensorboard: bool = False
+    moppo_members: int = 8
+    moppo_subset: str = "consensus"
+    moppo_party: str = "least_improved"
+    ppo_iterations: int = 2
+    ppo_envs: int = 4
+    ppo_horizon: Optional[int] = None
+    ppo_epochs: int = 4
+    ppo_minibatches: int = 4
+    ppo_learning_rate: float = 3e-4
+    ppo_clip: float = 0.2
+    ppo_gamma: float = 0.99
+    ppo_lambda: float = 0.95
+    ppo_max_grad_norm: float = 0.5
+    ppo_value_coef: float = 0.5
+    ppo_entropy_coef: float = 0.0
+    ppo_init_log_std: float = -1.0
 
     def __post_init__(self):
         # Normalise container types so the config is hashable and JSON round-trips.
@@ -255,6 +295,42 @@ class Config:
             _fail("count_flops", self.count_flops, "true | false")
         if not isinstance(self.tensorboard, bool):
             _fail("tensorboard", self.tensorboard, "true | false")
+        self._validate_moppo(algorithm, is_int, is_num)
+
+    def _validate_moppo(self, algorithm, is_int, is_num) -> None:
+        """The MOPPO hybrid's fields (docs/method.md §10)."""
+        from mppn_jax.moppo import PARTY_CHOICES, SUBSETS
+
+        if not is_int(self.moppo_members) or self.moppo_members < 1:
+            _fail("moppo_members", self.moppo_members, "an integer >= 1")
+        if algorithm.policy_gradient and self.moppo_members > self.population_size:
+            _fail("moppo_members", self.moppo_members, f"an integer in [1, population_size = {self.population_size}]")
+        if algorithm.policy_gradient and self.count_flops:
+            # XLA's cost analysis counts a loop body once, and PPO's loops (rounds, epochs,
+            # minibatches, segment steps) have no correction: the count would be far too low.
+            _fail("count_flops", self.count_flops, f"false with algorithm {algorithm.name!r} (its PPO loops are not counted)")
+        if self.moppo_subset not in SUBSETS:
+            _fail("moppo_subset", self.moppo_subset, " | ".join(SUBSETS))
+        if self.moppo_party not in PARTY_CHOICES:
+            _fail("moppo_party", self.moppo_party, " | ".join(PARTY_CHOICES))
+        for name in ("ppo_iterations", "ppo_envs", "ppo_epochs", "ppo_minibatches"):
+            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
+                _fail(name, getattr(self, name), "an integer >= 1")
+        if self.ppo_horizon is not None and (not is_int(self.ppo_horizon) or self.ppo_horizon < 1):
+            _fail("ppo_horizon", self.ppo_horizon, "None (= min(horizon, 128)) or an integer >= 1")
+        for name, ok, allowed in (
+            ("ppo_learning_rate", lambda v: v > 0, "a number > 0"),
+            ("ppo_clip", lambda v: 0 < v < 1, "a number in (0, 1)"),
+            ("ppo_gamma", lambda v: 0 < v < 1, "a number in (0, 1)"),
+            ("ppo_lambda", lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+            ("ppo_max_grad_norm", lambda v: v > 0, "a number > 0"),
+            ("ppo_value_coef", lambda v: v >= 0, "a number >= 0"),
+            ("ppo_entropy_coef", lambda v: v >= 0, "a number >= 0"),
+            ("ppo_init_log_std", lambda v: True, "a finite number"),
+        ):
+            v = getattr(self, name)
+            if not is_num(v) or not ok(v):
+                _fail(name, v, allowed)
 
     # ---- validation against the problem ----------------------------------------------------
     def per_party(self, name: str, num_parties: int) -> np.ndarray:

@@ -10,6 +10,10 @@
   archive → in-loop metrics of the scored front and of the consensus.
 - ``front(state, knobs) -> (front, consensus, metrics)``: docs/method.md §6's two sets of the population.
 
+With a policy-gradient algorithm (``mppn_moppo``, docs/method.md §10) ``step`` refines a subset of
+the offspring by PPO between variation and evaluation (``mppn_jax.moppo``); every other
+algorithm's step is the one above, unchanged.
+
 Nothing here talks to the host; the caller jits these once (``evolve`` does).
 """
 
@@ -22,7 +26,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from mppn_jax import archive as archive_lib
-from mppn_jax import metrics, negotiation, obs_norm, sorting, variation
+from mppn_jax import metrics, moppo as moppo_lib, negotiation, obs_norm, sorting, variation
 from mppn_jax.knobs import Knobs, StaticConfig
 from mppn_jax.negotiation import NegotiationState
 from mppn_jax.numerics import normalise, ordered_sum  # noqa: F401  (normalise: engine.normalise)
@@ -45,6 +49,8 @@ class EvolutionState:
         obs_stats: running observation statistics (docs/method.md §5), or ``None`` without ``obs_norm``.
         norm: each member's normaliser ``(N, obs_size)`` (the one it was evaluated with), or
             ``None``.
+        moppo: the MOPPO hybrid's state across generations (docs/method.md §10), or ``None``
+            for the algorithms without policy gradients.
     """
 
     generation: jax.Array
@@ -55,6 +61,7 @@ class EvolutionState:
     archive: archive_lib.Archive
     obs_stats: Optional[obs_norm.ObsStats] = None
     norm: Optional[obs_norm.Normaliser] = None
+    moppo: Optional[moppo_lib.MoppoState] = None
 
 
 class Engine(NamedTuple):
@@ -76,6 +83,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     algorithm = static.algorithm
     vary = variation.make_variation(static.variation)
     raw_scale = problem.hv_scale
+    refiner = None if static.moppo is None else moppo_lib.make_refiner(static.moppo, problem, partition)
 
     def party_hv(g, valid):
         return jnp.stack([metrics.hypervolume(sorting.party_columns(g, p), valid) for p in partition])
@@ -153,11 +161,22 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
             pop, f, valid, knobs.tables.low, knobs.tables.high, partition, static.duplicate_tol, norm,
         )
         neg = NegotiationState(epsilon=jnp.asarray(epsilon_init, jnp.float32), prev_hv=party_hv(g, valid))
-        return EvolutionState(jnp.int32(0), pop, f, valid, neg, arch, stats, norm)
+        hybrid = None if refiner is None else moppo_lib.initial_state(len(partition))
+        return EvolutionState(jnp.int32(0), pop, f, valid, neg, arch, stats, norm, hybrid)
 
     def step(state: EvolutionState, key, knobs: Knobs):
         key_var, key_eval = jax.random.split(key)
         offspring = vary(key_var, state.population, knobs.params, bounds(knobs))
+        if refiner is not None:
+            # MOPPO (docs/method.md §10): refine a subset of Q before it is evaluated. Its key is
+            # folded from the generation's, so DE draws the offspring every algorithm would.
+            g_p, valid_p = normalise(state.fitness, knobs.tables.low, knobs.tables.high)
+            _, consensus_p = scored_sets(g_p, valid_p & state.valid, state.negotiation.epsilon, knobs)
+            now = obs_norm.normaliser(state.obs_stats) if static.obs_norm else None
+            offspring, refined, m_moppo = refiner.refine(state.moppo, state.generation, jax.random.fold_in(key, 1),
+                                                         offspring, consensus_p, now, knobs)
+            if static.clip:
+                offspring = jnp.clip(offspring, knobs.tables.clip_low, knobs.tables.clip_high)
         f_off, norm_off, stats = evaluate(key_eval, offspring, state.obs_stats)  # (N, M)
 
         params_c = jnp.concatenate([state.population, offspring])  # (2N, D)
@@ -197,7 +216,13 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
             num_invalid=jnp.sum(~valid_c),
             archive_size=jnp.sum(arch.valid),
         )
-        new_state = EvolutionState(state.generation + 1, pop, fit, valid, neg, arch, stats, norm)
+        hybrid = None
+        if refiner is not None:
+            from_q = survivors >= n
+            m_moppo["moppo_refined_survivors"] = jnp.sum(from_q & refined[jnp.where(from_q, survivors - n, 0)]).astype(jnp.int32)
+            m.update(m_moppo)
+            hybrid = refiner.next_state(m_moppo["moppo_party"], hv_pop - state.negotiation.prev_hv)
+        new_state = EvolutionState(state.generation + 1, pop, fit, valid, neg, arch, stats, norm, hybrid)
         return new_state, m
 
     def front(state: EvolutionState, knobs: Knobs):

@@ -5,13 +5,14 @@
 jitted step) and *numeric knobs* (``Knobs``: pytree leaves passed as arguments, so sweeping a
 knob never recompiles). The knobs are two tables: the algorithm's parameters
 (``AlgorithmParams``: F, CR, the ε schedule, τ, metric weights) and the problem's tables
-(``ProblemTables``: normalisation range, thresholds, fixed references, parameter box).
+(``ProblemTables``: normalisation range, thresholds, fixed references, parameter box), and,
+for the MOPPO hybrid only, PPO's (``ppo.PPOParams``: learning rate, clip, γ, λ, ...).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Tuple
+from typing import Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +21,8 @@ from flax import struct
 
 from mppn_jax import algorithms
 from mppn_jax.algorithms import Algorithm
+from mppn_jax.moppo import MoppoStatic
+from mppn_jax.ppo import PPOParams, PPOStatic
 from mppn_jax.config import SBX_DEFAULT_BOX, Config, _fail
 
 
@@ -38,6 +41,7 @@ class StaticConfig:
     variation: str = "de"
     obs_norm: bool = False
     observation_size: int = 0
+    moppo: Optional[MoppoStatic] = None  # the MOPPO hybrid's structure (docs/method.md §10), else None
 
 
 @struct.dataclass
@@ -78,6 +82,7 @@ class Knobs:
 
     params: AlgorithmParams
     tables: ProblemTables
+    ppo: Optional[PPOParams] = None  # the MOPPO hybrid only
 
 
 
@@ -155,6 +160,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
     algorithm = algorithms.get(config.algorithm)
     if algorithms.REGISTRY.get(algorithm.name) is not algorithm:  # the registered ones are tested
         algorithms.check_ranking(algorithm, 2 * config.population_size, problem.partition)
+    moppo = _moppo_static(config, problem, algorithm)
     static = StaticConfig(
         algorithm=algorithm,
         population_size=config.population_size,
@@ -167,6 +173,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         variation=config.variation,
         obs_norm=bool(config.obs_norm),
         observation_size=int(problem.observation_size) if config.obs_norm else 0,
+        moppo=moppo,
     )
     pm_prob = config.pm_prob if config.pm_prob is not None else min(0.5, 1.0 / problem.num_params)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
@@ -194,4 +201,47 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         clip_low=f32(lo),
         clip_high=f32(hi),
     )
-    return static, Knobs(params, tables), eps_init
+    ppo = None if moppo is None else PPOParams(
+        learning_rate=f32(config.ppo_learning_rate),
+        clip=f32(config.ppo_clip),
+        gamma=f32(config.ppo_gamma),
+        lam=f32(config.ppo_lambda),
+        max_grad_norm=f32(config.ppo_max_grad_norm),
+        value_coef=f32(config.ppo_value_coef),
+        entropy_coef=f32(config.ppo_entropy_coef),
+        init_log_std=f32(config.ppo_init_log_std),
+    )
+    return static, Knobs(params, tables, ppo), eps_init
+
+
+# PPO's segment length when ``ppo_horizon`` is None: the evaluation's horizon, at most this.
+DEFAULT_PPO_HORIZON = 128
+
+
+def _moppo_static(config: Config, problem, algorithm: Algorithm) -> Optional[MoppoStatic]:
+    """The MOPPO hybrid's static structure for a policy-gradient algorithm, else ``None``.
+
+    Raises:
+        ConfigError: the problem has no env to step, the variation is not DE (the subset rule
+            pairs offspring i with target i), or PPO's sizes do not fit the run.
+    """
+    if not algorithm.policy_gradient:
+        return None
+    if problem.env is None or problem.policy is None:
+        _fail("algorithm", algorithm.name, f"one without policy gradients for {problem.name!r}, which has no env "
+              "for PPO to step (mppn_moppo needs an env problem)")
+    if config.variation != "de":
+        _fail("variation", config.variation, f"'de' with algorithm {algorithm.name!r} (its subset rule pairs "
+              "offspring i with DE target i)")
+    horizon = int(problem.info["horizon"])
+    ppo_horizon = min(horizon, DEFAULT_PPO_HORIZON) if config.ppo_horizon is None else config.ppo_horizon
+    if ppo_horizon > horizon:
+        _fail("ppo_horizon", config.ppo_horizon, f"None or an integer in [1, {horizon}] (the run's horizon)")
+    batch = config.ppo_envs * ppo_horizon
+    if batch % config.ppo_minibatches:
+        _fail("ppo_minibatches", config.ppo_minibatches,
+              f"a divisor of ppo_envs x ppo_horizon = {config.ppo_envs} x {ppo_horizon} = {batch}")
+    ppo = PPOStatic(members=config.moppo_members, envs=config.ppo_envs, horizon=ppo_horizon,
+                    iterations=config.ppo_iterations, epochs=config.ppo_epochs, minibatches=config.ppo_minibatches,
+                    episode_horizon=horizon, value_hidden=tuple(config.hidden_sizes))
+    return MoppoStatic(ppo=ppo, subset=config.moppo_subset, party_choice=config.moppo_party)

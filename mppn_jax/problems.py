@@ -9,7 +9,7 @@ An env rollout is one problem (``mppn_jax.rollout``); plain JAX functions θ →
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Any, Callable, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +42,9 @@ class Problem:
             evaluation with observation normalisation (docs/method.md §5; ``mppn_jax.rollout``); ``None``
             for problems without observations.
         observation_size: size of the policies' input (0 without observations).
+        env: the ``envs.Env`` an env problem rolls out (``None`` for function problems); a
+            policy-gradient hybrid (``mppn_moppo``, docs/method.md §10) steps it itself.
+        policy: the ``mppn_jax.policy.Policy`` that maps θ to actions (``None`` likewise).
     """
 
     name: str
@@ -63,6 +66,8 @@ class Problem:
     uncounted_flops: Optional[Callable[[int], float]] = None
     evaluate_normalised: Optional[Callable] = None
     observation_size: int = 0
+    env: Optional[Any] = None
+    policy: Optional[Any] = None
 
     @property
     def num_objectives(self) -> int:

@@ -191,7 +191,13 @@ def build_result(config: Config, problem: Problem, static, knobs, front_fn, stat
     # first), then N offspring per generation; env steps = episodes x T.
     episodes = (int(st.generation) + (2 if static.obs_norm else 1)) * config.population_size * config.episodes_per_member
     final["episodes"] = episodes
-    final["env_steps"] = episodes * int(problem.info["horizon"]) if "horizon" in problem.info else None
+    de_steps = episodes * int(problem.info["horizon"]) if "horizon" in problem.info else None
+    # The MOPPO hybrid's PPO rollouts (docs/method.md §10): a fixed number per generation, every
+    # one counted in the run's total, and reported apart from the evaluations' (DE's).
+    ppo_steps = 0 if static.moppo is None else int(st.generation) * static.moppo.ppo.steps_per_call
+    final["de_env_steps"] = de_steps
+    final["ppo_env_steps"] = ppo_steps
+    final["env_steps"] = None if de_steps is None else de_steps + ppo_steps
     true = true_front_metrics(problem, np.asarray(knobs.params.weights))
     if true is not None:
         final["true_front"] = true

@@ -62,6 +62,11 @@ def _cpu_model() -> str:
     return platform.processor()
 
 
+def _defaults() -> Dict[str, Any]:
+    """Every ``Config`` field's default, as ``to_dict`` writes it."""
+    return Config().to_dict()
+
+
 def check_resume(config: Config, header: Dict[str, Any], path: str) -> None:
     """Refuse a resume the checkpoint cannot serve, before anything compiles.
 
@@ -74,7 +79,9 @@ def check_resume(config: Config, header: Dict[str, Any], path: str) -> None:
         ConfigError: fields other than ``RESUMABLE_CHANGES`` differ, the library versions
             differ, or ``config.generations`` is not above the checkpoint's generation.
     """
-    saved = header["config"]
+    # A field the checkpoint's config does not name is newer than the run that wrote it: that
+    # run had its default (the MOPPO fields before issue 18).
+    saved = {**_defaults(), **header["config"]}
     now = config.to_dict()
     diff = sorted(k for k in now if k not in RESUMABLE_CHANGES and saved.get(k) != now[k])
     mine = versions()

@@ -89,7 +89,7 @@ def test_optmpnds_max_level_rule_when_no_member_is_level_in_every_party():
 
 
 def test_every_ranking_is_selectable_and_runs():
-    for alg in algorithms.names():
+    for alg in algorithms.rankings():  # mppn_moppo: tests/test_moppo.py
         r = evolve(Config(env="mp_cargorobot", algorithm=alg, population_size=8, generations=2, progress=False))
         assert r.fitness.shape == (8, 4) and np.all(np.isfinite(r.fitness)), alg
 

@@ -88,7 +88,7 @@ def test_headline_scores_the_population_front_not_the_consensus(hand_engine):
     assert int(m["front_size"]) == 4 and int(m["consensus_size"]) == 1
 
 
-@pytest.mark.parametrize("algorithm", algorithms.names())
+@pytest.mark.parametrize("algorithm", algorithms.rankings())  # mppn_moppo needs an env: tests/test_moppo.py
 def test_every_algorithm_reports_the_mp_front_of_its_final_population(algorithm):
     problem = dtlz2(num_objectives=4, k=3, partition=PARTITION)
     r = evolve(Config(env="dtlz2", algorithm=algorithm, population_size=8, generations=3, metric_weights=(0.5, 0.5),

@@ -13,7 +13,7 @@ from typing import Tuple, Union
 import jax
 import jax.numpy as jnp
 
-from mppn_jax.algorithms import cnsga2, mpnds, mppn, nsga2, optmpnds, optmpnds2
+from mppn_jax.algorithms import cnsga2, mpnds, mppn, mppn_moppo, nsga2, optmpnds, optmpnds2
 from mppn_jax.algorithms.base import (
     Algorithm,
     RankInputs,
@@ -27,18 +27,26 @@ from mppn_jax.algorithms.base import (
 from mppn_jax.errors import ConfigError
 
 __all__ = [
-    "Algorithm", "RankInputs", "REGISTRY", "get", "names", "name_of", "check_ranking",
+    "Algorithm", "RankInputs", "REGISTRY", "get", "names", "rankings", "name_of", "check_ranking",
     "accept_all", "epsilon_accepts", "keep_epsilon", "negotiate_epsilon", "mp_front", "summed_ranks",
 ]
 
 REGISTRY = MappingProxyType({
-    m.ALGORITHM.name: m.ALGORITHM for m in (mppn, mpnds, nsga2, cnsga2, optmpnds, optmpnds2)
+    m.ALGORITHM.name: m.ALGORITHM for m in (mppn, mpnds, nsga2, cnsga2, optmpnds, optmpnds2, mppn_moppo)
 })
+# The functions every Algorithm must hold (``policy_gradient`` is a flag).
+FUNCTIONS = ("rank", "accepts", "negotiate", "scored_front")
 
 
 def names() -> Tuple[str, ...]:
     """The registered algorithm names, sorted."""
     return tuple(sorted(REGISTRY))
+
+
+def rankings() -> Tuple[str, ...]:
+    """The registered algorithms without policy gradients (the same generation, only the
+    ranking differs: docs/method.md §8), sorted: what runs on any problem."""
+    return tuple(n for n in names() if not REGISTRY[n].policy_gradient)
 
 
 def get(algorithm: Union[str, Algorithm]) -> Algorithm:
@@ -50,10 +58,13 @@ def get(algorithm: Union[str, Algorithm]) -> Algorithm:
     if isinstance(algorithm, Algorithm):
         if not isinstance(algorithm.name, str) or not algorithm.name:
             raise ConfigError(f"config.algorithm: got an Algorithm named {algorithm.name!r}; allowed: a non-empty name")
-        bad = [f for f in Algorithm._fields[1:] if not callable(getattr(algorithm, f))]
+        bad = [f for f in FUNCTIONS if not callable(getattr(algorithm, f))]
         if bad:
             raise ConfigError(f"config.algorithm: {algorithm.name!r} has non-callable field(s) {bad}; "
                               "allowed: functions (see mppn_jax.algorithms.base)")
+        if not isinstance(algorithm.policy_gradient, bool):
+            raise ConfigError(f"config.algorithm: {algorithm.name!r} has policy_gradient={algorithm.policy_gradient!r}; "
+                              "allowed: true | false")
         return algorithm
     if isinstance(algorithm, str) and algorithm in REGISTRY:
         return REGISTRY[algorithm]

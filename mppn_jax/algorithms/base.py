@@ -2,7 +2,8 @@
 
 The engine runs the same generation for every algorithm (variation, evaluation, C = P ∪ Q,
 normalisation, ε-acceptance, per-party Pareto ranks, environmental selection, metrics) and
-asks the algorithm's value four things, in the style of optax's ``GradientTransformation``:
+asks the algorithm's value four things, in the style of optax's ``GradientTransformation``
+(and a fifth field says whether PPO refines offspring, ``policy_gradient``):
 
 - ``accepts(epsilon_accept (n, K), valid (n,)) -> (n, K)``: which parties accept each candidate,
   as the ranking and the joint set count it (negotiating algorithms use the ε test; the others
@@ -60,6 +61,9 @@ class Algorithm(NamedTuple):
         accepts: ``(epsilon_accept (n, K), valid (n,)) -> (n, K)`` bool.
         negotiate: ``(NegotiationState, joint_size, party_hv, AlgorithmParams) -> NegotiationState``.
         scored_front: ``(g, valid, accept, partition, duplicate_tol) -> (front, consensus)``.
+        policy_gradient: refine a subset of the offspring by PPO before they are evaluated
+            (the MOPPO hybrid, docs/method.md §10; ``Config``'s ``moppo_*`` and ``ppo_*``
+            fields); default off.
     """
 
     name: str
@@ -67,6 +71,7 @@ class Algorithm(NamedTuple):
     accepts: Callable[[jax.Array, jax.Array], jax.Array]
     negotiate: Callable[..., NegotiationState]
     scored_front: Callable[..., Tuple[jax.Array, jax.Array]]
+    policy_gradient: bool = False
 
 
 def epsilon_accepts(epsilon_accept: jax.Array, valid: jax.Array) -> jax.Array:
