@@ -217,9 +217,11 @@ def measure_reference(env, problem, params, p, horizon, nthread):
 
 def markdown_table(paths) -> str:
     """A README table from benchmark JSON files (``--table FILE ...``); files written before the
-    replay limit existed show "–" in its columns; a line under it names each file's machine."""
-    rows = ["| env | N | backend | devices | env steps/s | compile s | rollout share | MuJoCo C + numpy MLP "
-            "| physics-only limit | replay limit | / reference | / limit | / replay limit |", "|" + "---|" * 13]
+    replay limit existed show "–" in its columns, and those written before the solver presets
+    (all on the settings now named ``fast``) show ``fast``; a line under it names each file's
+    machine."""
+    rows = ["| env | N | backend | solver | devices | env steps/s | compile s | rollout share | MuJoCo C + numpy MLP "
+            "| physics-only limit | replay limit | / reference | / limit | / replay limit |", "|" + "---|" * 14]
     machines = []
     for path in paths:
         doc = json.load(open(path))
@@ -232,7 +234,8 @@ def markdown_table(paths) -> str:
             replay = r.get("replay_limit_env_steps_per_s")
             replay_cells = ("–", "–") if replay is None or r.get("ratio_to_replay_limit") is None else (f"{replay:,.0f}", f"{r['ratio_to_replay_limit']:.2f}")
             rows.append(
-                f"| {r['env']} | {r['population_size']} | {r['backend']} | {r['devices']} | {r['env_steps_per_s']:,.0f} "
+                f"| {r['env']} | {r['population_size']} | {r['backend']} | {r.get('solver_preset', 'fast')} | {r['devices']} "
+                f"| {r['env_steps_per_s']:,.0f} "
                 f"| {r['compile_s']:.1f} | {100 * r['rollout_share']:.1f} % | {r['reference_env_steps_per_s']:,.0f} "
                 f"| {r['limit_env_steps_per_s']:,.0f} | {replay_cells[0]} "
                 f"| {r['ratio_to_reference']:.2f} | {r['ratio_to_limit']:.2f} | {replay_cells[1]} |"
