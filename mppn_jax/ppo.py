@@ -290,6 +290,14 @@ def make_ppo(env, policy: Policy, static: PPOStatic, obs_size: Optional[int] = N
 
     def init(key, theta, hp: PPOParams) -> TrainState:
         value = critic.init(key, jnp.zeros((obs_size,), theta.dtype))
+        # The critic's output layer starts at zero (V ≡ 0): a random critic's differences
+        # γ V(s') − V(s) are O(1) and would swamp the rewards' O(1 − γ) advantages in the first
+        # rounds (measured on MP-CargoRobot: PPO then drove some members' speed to 0 whatever
+        # their weights). With V ≡ 0 the first advantages are the discounted rewards themselves.
+        layers = dict(value["params"])
+        last = f"Dense_{len(static.value_hidden)}"
+        layers[last] = jax.tree_util.tree_map(jnp.zeros_like, layers[last])
+        value = {**value, "params": layers}
         learner = Learner(theta, jnp.full((action_size,), hp.init_log_std, theta.dtype), value)
         return TrainState(learner, optimizer(hp).init(learner))
 
