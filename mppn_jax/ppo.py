@@ -18,7 +18,7 @@ The stochastic policy around an evolved θ:
 
 ``log σ`` (per action dimension) and the value network (an MLP of the policy's hidden sizes)
 are *PPO state of one refinement*, not genome: they start afresh at every call (``log σ`` at
-``init_log_std``, the critic from its initialiser), because the member refined is a new DE
+``init_log_std``, the critic Glorot-initialised with a zero output layer, V ≡ 0), because the member refined is a new DE
 offspring every generation, whose returns no earlier critic has seen, and because DE's
 variation, the checkpoint and every saved policy stay what they were: one θ per member.
 
