@@ -249,10 +249,15 @@ def test_a_worker_that_dies_ends_process_0_with_one_line(ends):
 
 
 def test_a_coordinator_that_dies_ends_the_worker(ends):
-    # Process 0 served the coordination service: jax's client in process 1 ends the process itself.
+    # Process 0 served the coordination service. Two endings race, both fine for a user: jax's
+    # coordination client in process 1 ends the process itself ("another task died"), or, when
+    # process 1 is inside a collective at that moment, gloo's connection reset reaches our
+    # one-line error first (seen on CI's 2-core machine under load).
     rc, text = ends["dies0"]["rc"][1], ends["dies0"]["log"][1]
     assert rc != 0
-    assert "another task died" in text, text[-3000:]
+    ours = ("error: process 1 of 2: a step across the processes failed, most likely because "
+            "another process died")
+    assert "another task died" in text or ours in text, text[-3000:]
     assert ends["dies0"]["took"] < 60
 
 
