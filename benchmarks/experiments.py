@@ -29,6 +29,7 @@ import argparse
 import csv
 import json
 import os
+import re
 import sys
 import time
 from typing import NamedTuple
@@ -491,6 +492,50 @@ def cmd_report(args) -> None:
     print(text)
 
 
+DOC_SECTIONS = ("Per env and method", "MPHV of the front, consensus", "MP-FTN: MPHV as a fraction", "Adjusted Jain",
+                "Wilcoxon")
+
+
+def fill_doc(report: str, doc: str, figures_: list[str]) -> str:
+    """``doc`` with the report's headline sections (``DOC_SECTIONS``, in the report's order) between
+    its ``<!-- grid tables -->`` / ``<!-- /grid tables -->`` markers and one image link per figure
+    name (under ``results/``) between ``<!-- grid figures -->`` / ``<!-- /grid figures -->``.
+    Raises ValueError naming a marker the doc lacks."""
+    for marker in ("grid tables", "/grid tables") + (("grid figures", "/grid figures") if figures_ else ()):
+        if f"<!-- {marker} -->" not in doc:
+            raise ValueError(f"--into-docs: the doc has no '<!-- {marker} -->' marker")
+    secs = re.split(r"(?m)^(?=### |## )", report)
+    block = "".join(s for s in secs if s.startswith("### ") and s[4:].startswith(DOC_SECTIONS)).rstrip() + "\n"
+    doc = re.sub(r"(?s)(<!-- grid tables -->\n).*?(<!-- /grid tables -->)", lambda m: m[1] + block + m[2], doc)
+    if figures_:
+        links = "".join(f"![{n}](results/{n})\n" for n in figures_)
+        doc = re.sub(r"(?s)(<!-- grid figures -->\n).*?(<!-- /grid figures -->)", lambda m: m[1] + links + m[2], doc)
+    return doc
+
+
+def into_docs(out: str, doc_path: str) -> None:
+    """Refresh ``doc_path`` from ``OUT/report``: the tables (``fill_doc``), the figures moved to
+    ``results/`` beside the doc (they live once, there) and the report's links pointed at them."""
+    report_dir = os.path.join(out, "report")
+    with open(os.path.join(report_dir, "report.md")) as fh:
+        report = fh.read()
+    with open(doc_path) as fh:
+        doc = fh.read()
+    pngs = sorted(f for f in os.listdir(report_dir) if f.endswith(".png"))
+    doc = fill_doc(report, doc, pngs)
+    fig_dir = os.path.join(os.path.dirname(os.path.abspath(doc_path)), "results")
+    os.makedirs(fig_dir, exist_ok=True)
+    for n in pngs:
+        os.replace(os.path.join(report_dir, n), os.path.join(fig_dir, n))
+    rel = os.path.relpath(fig_dir, report_dir)
+    report = re.sub(r"!\[([^\]]+\.png)\]\(([^)/]+\.png)\)", lambda m: f"![{m[1]}]({rel}/{m[2]})", report)
+    for path, text in ((doc_path, doc), (os.path.join(report_dir, "report.md"), report)):
+        with open(path + ".tmp", "w") as fh:
+            fh.write(text)
+        os.replace(path + ".tmp", path)
+    print(f"{doc_path}: tables and {len(pngs)} figures refreshed", file=sys.stderr)
+
+
 def main(argv=None):
     from mppn_jax import algorithms
 
@@ -517,9 +562,17 @@ def main(argv=None):
                           "cores, what a serial cell uses)")
     rep = sub.add_parser("report", help="tables and figures from the finished cells")
     rep.add_argument("--out", required=True)
+    rep.add_argument("--into-docs", metavar="DOC",
+                     help="also refresh DOC's grid tables and figures (e.g. docs/results.md; the figures move to "
+                          "results/ beside it)")
     args = ap.parse_args(argv)
     if args.command == "report":
-        return cmd_report(args)
+        if args.into_docs and not os.path.exists(args.into_docs):
+            ap.error(f"--into-docs: no such file {args.into_docs!r}")
+        cmd_report(args)
+        if args.into_docs:
+            into_docs(args.out, args.into_docs)
+        return None
     if args.cpus_per_cell is not None and args.ray is None:
         ap.error("--cpus-per-cell: needs --ray (the serial runner uses every core)")
     from mppn_jax.errors import ConfigError

@@ -145,6 +145,42 @@ def summarise(cells: list, envs_, seeds) -> dict:
     return out
 
 
+NAMES = {"mp_halfcheetah": "MP-HalfCheetah", "mp_hopper": "MP-Hopper"}
+
+
+def markdown(table: dict) -> str:
+    """docs/results.md §6's two tables (per env and method; per seed with the Wilcoxon tests) and
+    the budget ratios, from a ``table5.json`` document."""
+
+    def ms(d, f="{:.3f}"):
+        return "–" if d["mean"] is None else (f + " ± " + f).format(d["mean"], d["std"])
+
+    lines = ["| env | method | seeds | G | env steps (DE + PPO) | MPHV | MPSP | best forward speed (m/s) | front size | "
+             "consensus MPHV | paper's Table 5 (MPHV, MPSP) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for env, row in table["envs"].items():
+        for a in ("mppn", "mppn_moppo"):
+            r, n = row[a], len(row["seeds"])
+            steps = (f"{r['env_steps'][0] / 1e6:.2f} M ({r['de_env_steps'][0] / 1e6:.2f} + "
+                     f"{r['ppo_env_steps'][0] / 1e6:.2f})") if n else "–"
+            paper = "" if a == "mppn" else f"{table['paper_table5'][env]['mphv']}, {table['paper_table5'][env]['mpsp']}"
+            lines.append(f"| {NAMES.get(env, env)} | `{a}` | {n} | {r['generations'][0] if n else '–'} | {steps} | "
+                         f"{ms(r['mphv'])} | {ms(r['mpsp'], '{:.4f}')} | {ms(r['best_forward_speed'], '{:.2f}')} | "
+                         f"{ms(r['front_size'], '{:.1f}')} | {ms(r['consensus_mphv'])} | {paper} |")
+    lines += ["", "| env | metric | per seed, `mppn` | per seed, `mppn_moppo` | `mppn_moppo` better on | "
+              "Wilcoxon p (two-sided) |", "|---|---|---|---|---|---|"]
+    for env, row in table["envs"].items():
+        for k, better in (("mphv", 1), ("mpsp", -1), ("best_forward_speed", 1)):
+            a, b = row["mppn"][k]["per_seed"], row["mppn_moppo"][k]["per_seed"]
+            w = row["wilcoxon_mppn_vs_mppn_moppo"][k]
+            wins = sum((y - x) * better > 0 for x, y in zip(a, b))
+            f = "{:.4f}" if k == "mpsp" else "{:.3f}"
+            p = "–" if w["p"] is None else f"{w['p']:.3g}"
+            lines.append(f"| {NAMES.get(env, env)} | {k} | {', '.join(f.format(x) for x in a)} | "
+                         f"{', '.join(f.format(x) for x in b)} | {wins} of {len(a)} | {p} |")
+    ratios = {e: [round(x, 4) for x in r["budget_ratio_moppo_to_mppn"]] for e, r in table["envs"].items()}
+    return "\n".join(lines + ["", f"budget ratio (hybrid / mppn env steps): {ratios}"]) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="folder for the cells and table5.json")
@@ -155,7 +191,16 @@ def main(argv=None) -> int:
     ap.add_argument("--generations", type=int, default=300, help="mppn's G; the hybrid's follows from the budget")
     ap.add_argument("--horizon", type=int, default=1000)
     ap.add_argument("--moppo-json", default="{}", help="Config fields of the hybrid (moppo_*, ppo_*), as JSON")
+    ap.add_argument("--markdown", action="store_true",
+                    help="print docs/results.md §6's tables from OUT/table5.json and stop (runs nothing)")
     args = ap.parse_args(argv)
+    if args.markdown:
+        path = os.path.join(args.out, "table5.json")
+        if not os.path.exists(path):
+            ap.error(f"--markdown: no {path}; run the table first")
+        with open(path) as fh:
+            print(markdown(json.load(fh)), end="")
+        return 0
     hybrid_fields = json.loads(args.moppo_json)
     os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
     cells = []

@@ -66,3 +66,44 @@ def test_report_tables_aggregate_the_cells(experiments, grid):
     assert len(rows) == 6 and {r["algorithm"] for r in rows} == {"mppn", "mpnds"}
     for name in ("curves_mp_cargorobot.png", "fronts_mp_cargorobot.png"):
         assert os.path.getsize(os.path.join(out, "report", name)) > 10_000
+
+
+def test_into_docs_fills_the_marked_blocks_and_moves_the_figures(experiments, grid, tmp_path):
+    import shutil
+
+    out = str(tmp_path / "grid")
+    shutil.copytree(grid[0], out)
+    os.makedirs(tmp_path / "docs")
+    doc = tmp_path / "docs" / "results.md"
+    head, mid, tail = "# Results\n\nprose kept\n", "\nbetween the blocks\n", "\nthe end\n"
+    doc.write_text(f"{head}<!-- grid tables -->\nold tables\n<!-- /grid tables -->{mid}"
+                   f"<!-- grid figures -->\nold figure\n<!-- /grid figures -->{tail}")
+    experiments.main(["report", "--out", out, "--into-docs", str(doc)])
+    text = doc.read_text()
+    assert text.startswith(head + "<!-- grid tables -->\n### Per env and method") and text.endswith(tail)
+    assert mid in text and "old tables" not in text and "old figure" not in text
+    tables = text.split("<!-- grid tables -->")[1].split("<!-- /grid tables -->")[0]
+    report = open(os.path.join(out, "report", "report.md")).read()
+    for sec in report.split("\n### ")[1:]:  # exactly the chosen sections, each whole
+        title = sec.split("\n")[0]
+        assert (("### " + sec.split("\n## ")[0].rstrip()) in tables) == title.startswith(experiments.DOC_SECTIONS), title
+    assert "### MPSP of the front" not in tables and "### Wilcoxon" in tables
+    names = ["curves_mp_cargorobot.png", "fronts_mp_cargorobot.png"]
+    for n in names:
+        assert f"![{n}](results/{n})" in text
+        assert os.path.getsize(tmp_path / "docs" / "results" / n) > 10_000
+        assert not os.path.exists(os.path.join(out, "report", n))
+        link = f"![{n}]({os.path.relpath(tmp_path / 'docs' / 'results', os.path.join(out, 'report'))}/{n})"
+        assert link in report  # the report's link resolves from its own folder
+
+
+def test_into_docs_names_a_missing_marker(experiments, grid, tmp_path):
+    doc = tmp_path / "results.md"
+    doc.write_text("<!-- grid tables -->\n<!-- /grid tables -->\n")  # no figure markers
+    out = str(tmp_path / "grid")
+    import shutil
+
+    shutil.copytree(grid[0], out)
+    with pytest.raises(ValueError, match="grid figures"):
+        experiments.main(["report", "--out", out, "--into-docs", str(doc)])
+    assert doc.read_text() == "<!-- grid tables -->\n<!-- /grid tables -->\n"

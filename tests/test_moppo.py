@@ -337,3 +337,24 @@ def test_a_checkpoint_from_before_the_moppo_fields_still_resumes(tmp_path):
     np.savez(path, **arrays)
     resumed = evolve(Config(**base), resume=str(path))
     assert _same(resumed.population, full.population) and _same(resumed.fitness, full.fitness)
+
+
+def test_results_md_table5_is_the_committed_cells():
+    """docs/results.md §6 shows the committed table5.json (benchmarks/moppo_table5.py --markdown),
+    and table5.json's means are the committed cells' (recomputed here with numpy)."""
+    import importlib.util
+    import os
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location("moppo_table5", os.path.join(root, "benchmarks", "moppo_table5.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    folder = os.path.join(root, "benchmarks", "results", "moppo_table5")
+    table = json.load(open(os.path.join(folder, "table5.json")))
+    doc = open(os.path.join(root, "docs", "results.md")).read()
+    rows = [line for line in mod.markdown(table).splitlines() if line.startswith("| MP-")]
+    assert len(rows) == 10 and all(r in doc for r in rows), [r for r in rows if r not in doc]
+    for env, row in table["envs"].items():
+        for alg in ("mppn", "mppn_moppo"):
+            cells = [json.load(open(os.path.join(folder, "cells", f"{env}__{alg}__s{s}.json"))) for s in row["seeds"]]
+            np.testing.assert_allclose(row[alg]["mphv"]["mean"], np.mean([c["mphv"] for c in cells]), rtol=1e-12)
