@@ -7,14 +7,19 @@ The procedure (issue 13, docs/method.md §1), the same for every env:
   raw observations), one episode each from reset key 0, T = 1000, the ``mujoco`` backend and
   the ``--solver-preset`` (default ``fast``: the committed table, ``benchmarks/results/
   normalisation_low.json`` and the grid whose highs it takes were measured on it).
-- ``high``: the best value of each objective that any paper-budget run reached (N = 64,
-  G = 300, T = 1000; every algorithm, setting and seed in the ``--cells`` folders; the final
-  populations' objectives).
+- ``high``: the best value of each objective that any run at or below the paper budget
+  reached (N = 64, G <= 300, T = 1000: the ``--presets``, by default ``paper`` and ``sweep``;
+  every algorithm, setting and seed in the ``--cells`` folders; the final populations'
+  objectives).
 - both rounded outward on a grid of one tenth of the leading digit of ``high − low``
-  (e.g. 0.01 for a span of 0.8), and ``high`` clamped to 0 for an objective that is a cost
-  (``low < high <= 0``, its ideal being no cost).
+  (e.g. 0.01 for a span of 0.8), and ``high`` set to the objective's known ideal where it has
+  one: 0 for a cost (``low < high <= 0``, its ideal being no cost), and the value in ``IDEAL``
+  for a bounded reward (MP-Humanoid's ``healthy``: 5, upright on every step), so that the
+  scale does not move with how long the best run so far stayed up.
 
-    python benchmarks/normalisation.py --cells results/paper --out benchmarks/results/normalisation.json
+    python benchmarks/normalisation.py --low-from benchmarks/results/normalisation_low.json \
+        --cells benchmarks/results/grid_paper benchmarks/results/sweep benchmarks/results/sweep_uncalibrated \
+        --out benchmarks/results/normalisation.json     # the installed table (docs/envs.md)
 
 Without ``--cells`` only ``low`` is measured (and the installed ``high`` is kept).
 """
@@ -76,6 +81,10 @@ def best_reached(env_name: str, cell_dirs, presets=("paper",)) -> np.ndarray | N
     return best
 
 
+# Bounded rewards whose best possible episode mean is known: (env, objective) -> ideal.
+IDEAL = {("mp_humanoid", "healthy"): 5.0}
+
+
 def round_outward(low: float, high: float) -> tuple:
     span = max(high - low, 1e-12)
     step = 10.0 ** math.floor(math.log10(span)) / 10.0
@@ -93,8 +102,8 @@ def main(argv=None):
     ap.add_argument("--cells", nargs="*", default=[], help="experiments.py output folders with paper-budget cells")
     ap.add_argument("--horizon", type=int, default=1000)
     ap.add_argument("--members", type=int, default=64)
-    ap.add_argument("--presets", nargs="+", default=["paper"],
-                    help="budget presets whose cells count for high (the procedure: paper)")
+    ap.add_argument("--presets", nargs="+", default=["paper", "sweep"],
+                    help="budget presets whose cells count for high (the procedure: paper and sweep)")
     ap.add_argument("--low-from", metavar="JSON", help="reuse the low measurements of an earlier run's JSON")
     ap.add_argument("--solver-preset", default="fast", choices=("faithful", "fast", "xml"),
                     help="the envs' solver settings for the lows (default: fast, those of the committed table)")
@@ -117,6 +126,7 @@ def main(argv=None):
         rows = []
         for i, name in enumerate(m["names"]):
             high_src = float(best[i]) if best is not None else float(m["installed_high"][i])
+            high_src = IDEAL.get((env_name, name), high_src)
             low, high = round_outward(float(m["low_measured"][i]), high_src)
             rows.append({"objective": name, "low": low, "high": high,
                          "low_measured": float(m["low_measured"][i]), "zero_action": float(m["zero_action"][i]),
@@ -126,7 +136,7 @@ def main(argv=None):
         tables[env_name] = rows
         print(json.dumps({env_name: [(r["objective"], r["low"], r["high"]) for r in rows]}), flush=True)
     doc = {"benchmark": "normalisation", "horizon": args.horizon, "members": args.members, "presets": args.presets,
-           "cells": [os.path.abspath(c) for c in args.cells], "tables": tables, "versions": versions()}
+           "cells": list(args.cells), "tables": tables, "versions": versions()}
     print(json.dumps(doc, indent=2))
     if args.out:
         from mppn_jax.checkpoint import atomic_write_json

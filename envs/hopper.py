@@ -104,7 +104,7 @@ class Hopper(MujocoEnv):
     alpha = 1e-3
     party_names = ("efficiency", "safety")
     objectives = (
-        ObjectiveSpec("forward_speed", party=0, low=0.0, high=2.7),
+        ObjectiveSpec("forward_speed", party=0, low=0.0, high=3.3),
         ObjectiveSpec("vertical_speed", party=0, low=-3.2, high=0.0),
         ObjectiveSpec("pitch", party=1, low=-2.8, high=0.0),
         ObjectiveSpec("energy", party=1, low=-0.0029, high=0.0),

@@ -112,7 +112,7 @@ class Humanoid(MujocoEnv):
     rne_postconstraint = True  # cfrc_ext (observation and contact_force)
     party_names = ("efficiency", "safety")
     objectives = (
-        ObjectiveSpec("forward_speed", party=0, low=0.1, high=1.5),
+        ObjectiveSpec("forward_speed", party=0, low=0.1, high=3.8),
         ObjectiveSpec("healthy", party=0, low=0.0, high=5.0),
         ObjectiveSpec("energy", party=1, low=-0.27, high=0.0),
         ObjectiveSpec("contact_force", party=1, low=-550.0, high=0.0),

@@ -84,9 +84,15 @@ LOCOMOTION_DEFAULTS = {"policy": "mlp", "obs_norm": True, "variation": "de", "F"
 # How every MP-MuJoCo ``low`` / ``high`` is measured (benchmarks/normalisation.py):
 # ``low`` = the worst episode mean (T = 1000, reset key 0) over the zero action and 64 random
 # policies of each class (2x64 MLP and linear, raw observations); ``high`` = the best value any
-# paper-budget run (N = 64, G = 300, T = 1000) reached, or, until such runs exist for an env,
-# the earlier measured table; both rounded outward on a grid of 1/10 of the leading digit of
-# high - low, and a cost's high is 0. Values and sources: docs/envs.md.
+# run at or below the paper budget (N = 64, G <= 300, T = 1000: the grid and the variation
+# sweep) reached; both rounded outward on a grid of 1/10 of the leading digit of high - low, and
+# an objective with a known ideal takes it as its high (a cost: 0; MP-Humanoid's healthy: 5).
+# The committed measurement is benchmarks/results/normalisation.json (a test holds the envs to
+# it), made by
+#   python benchmarks/normalisation.py --low-from benchmarks/results/normalisation_low.json \
+#       --cells benchmarks/results/grid_paper benchmarks/results/sweep benchmarks/results/sweep_uncalibrated \
+#       --out benchmarks/results/normalisation.json
+# (without --low-from it measures the lows again). Values and sources: docs/envs.md.
 NORMALISATION = "benchmarks/normalisation.py"
 # Named solver settings (``MujocoEnv.solver_presets``; "xml" applies no override).
 SOLVER_PRESETS = ("faithful", "fast", "xml")

@@ -86,7 +86,7 @@ class Swimmer(MujocoEnv):
     alpha = 1e-4
     party_names = ("efficiency", "safety")
     objectives = (
-        ObjectiveSpec("forward_speed", party=0, low=0.01, high=0.94),
+        ObjectiveSpec("forward_speed", party=0, low=0.0, high=2.0),
         ObjectiveSpec("lateral_speed", party=0, low=-2.1, high=0.0),
         ObjectiveSpec("energy", party=1, low=-0.0002, high=0.0),
         ObjectiveSpec("angular_speed", party=1, low=-2.4, high=0.0),

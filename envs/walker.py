@@ -101,7 +101,7 @@ class Walker(MujocoEnv):
     alpha = 1e-3
     party_names = ("efficiency", "safety")
     objectives = (
-        ObjectiveSpec("forward_speed", party=0, low=0.0, high=3.8),
+        ObjectiveSpec("forward_speed", party=0, low=0.0, high=3.1),
         ObjectiveSpec("energy", party=0, low=-0.0055, high=0.0),
         ObjectiveSpec("head_height_deviation", party=1, low=-1.5, high=0.0),
         ObjectiveSpec("pitch", party=1, low=-2.5, high=0.0),
