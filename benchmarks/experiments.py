@@ -501,15 +501,17 @@ def fill_doc(report: str, doc: str, figures_: list[str]) -> str:
     its ``<!-- grid tables -->`` / ``<!-- /grid tables -->`` markers and one image link per figure
     name (under ``results/``) between ``<!-- grid figures -->`` / ``<!-- /grid figures -->``.
     Raises ValueError naming a marker the doc lacks."""
-    for marker in ("grid tables", "/grid tables") + (("grid figures", "/grid figures") if figures_ else ()):
-        if f"<!-- {marker} -->" not in doc:
-            raise ValueError(f"--into-docs: the doc has no '<!-- {marker} -->' marker")
     secs = re.split(r"(?m)^(?=### |## )", report)
-    block = "".join(s for s in secs if s.startswith("### ") and s[4:].startswith(DOC_SECTIONS)).rstrip() + "\n"
-    doc = re.sub(r"(?s)(<!-- grid tables -->\n).*?(<!-- /grid tables -->)", lambda m: m[1] + block + m[2], doc)
+    blocks = {"grid tables": "".join(s for s in secs if s.startswith("### ") and s[4:].startswith(DOC_SECTIONS))
+              .rstrip() + "\n"}
     if figures_:
-        links = "".join(f"![{n}](results/{n})\n" for n in figures_)
-        doc = re.sub(r"(?s)(<!-- grid figures -->\n).*?(<!-- /grid figures -->)", lambda m: m[1] + links + m[2], doc)
+        blocks["grid figures"] = "".join(f"![{n}](results/{n})\n" for n in figures_)
+    for name in blocks:  # every marker is checked before the doc changes
+        for marker in (f"<!-- {name} -->", f"<!-- /{name} -->"):
+            if marker not in doc:
+                raise ValueError(f"--into-docs: the doc has no '{marker}' marker")
+    for name, body in blocks.items():
+        doc = re.sub(rf"(?s)(<!-- {name} -->\n).*?(<!-- /{name} -->)", lambda m: m[1] + body + m[2], doc)
     return doc
 
 
@@ -529,10 +531,10 @@ def into_docs(out: str, doc_path: str) -> None:
         os.replace(os.path.join(report_dir, n), os.path.join(fig_dir, n))
     rel = os.path.relpath(fig_dir, report_dir)
     report = re.sub(r"!\[([^\]]+\.png)\]\(([^)/]+\.png)\)", lambda m: f"![{m[1]}]({rel}/{m[2]})", report)
+    from mppn_jax.checkpoint import atomic_write_bytes
+
     for path, text in ((doc_path, doc), (os.path.join(report_dir, "report.md"), report)):
-        with open(path + ".tmp", "w") as fh:
-            fh.write(text)
-        os.replace(path + ".tmp", path)
+        atomic_write_bytes(path, lambda fh: fh.write(text.encode()))
     print(f"{doc_path}: tables and {len(pngs)} figures refreshed", file=sys.stderr)
 
 

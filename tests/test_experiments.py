@@ -4,7 +4,6 @@ tables aggregate the cell files (checked against numpy / scipy on the files' own
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 
@@ -12,15 +11,11 @@ import numpy as np
 import pytest
 from scipy.stats import wilcoxon
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
-def experiments():
-    spec = importlib.util.spec_from_file_location("experiments", os.path.join(ROOT, "benchmarks", "experiments.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def experiments(load_benchmark):
+    return load_benchmark("experiments")
 
 
 @pytest.fixture(scope="module")

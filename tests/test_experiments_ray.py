@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
-import importlib.util
 import io
 import json
 import os
@@ -25,7 +24,6 @@ import pytest
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 import ray  # noqa: E402
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GRID = ["run", "--preset", "smoke", "--envs", "mp_cargorobot", "--algorithms", "mppn"]
 # What may differ between two runs of one cell: timings, the machine's record, and XLA's FLOP
 # count of the compiled step, which counts the program as split over the run's devices.
@@ -33,11 +31,8 @@ UNSCORED = {"compile_s", "run_s", "wall_s", "versions", "flops_per_run"}
 
 
 @pytest.fixture(scope="module")
-def experiments():
-    spec = importlib.util.spec_from_file_location("experiments", os.path.join(ROOT, "benchmarks", "experiments.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def experiments(load_benchmark):
+    return load_benchmark("experiments")
 
 
 @pytest.fixture(scope="module")

@@ -339,16 +339,13 @@ def test_a_checkpoint_from_before_the_moppo_fields_still_resumes(tmp_path):
     assert _same(resumed.population, full.population) and _same(resumed.fitness, full.fitness)
 
 
-def test_results_md_table5_is_the_committed_cells():
+def test_results_md_table5_is_the_committed_cells(load_benchmark):
     """docs/results.md §6 shows the committed table5.json (benchmarks/moppo_table5.py --markdown),
     and table5.json's means are the committed cells' (recomputed here with numpy)."""
-    import importlib.util
     import os
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    spec = importlib.util.spec_from_file_location("moppo_table5", os.path.join(root, "benchmarks", "moppo_table5.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_benchmark("moppo_table5")
     folder = os.path.join(root, "benchmarks", "results", "moppo_table5")
     table = json.load(open(os.path.join(folder, "table5.json")))
     doc = open(os.path.join(root, "docs", "results.md")).read()

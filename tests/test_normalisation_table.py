@@ -4,7 +4,6 @@ ideals), and the installed MP-MuJoCo tables equal to the committed measurement."
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 
@@ -15,11 +14,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
-def norm():
-    spec = importlib.util.spec_from_file_location("normalisation", os.path.join(ROOT, "benchmarks", "normalisation.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def norm(load_benchmark):
+    return load_benchmark("normalisation")
 
 
 @pytest.mark.parametrize("low, high, expected", [
