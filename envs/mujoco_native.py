@@ -31,9 +31,8 @@ import contextlib
 import contextvars
 import ctypes
 import functools
-import itertools
+import hashlib
 import os
-import secrets
 import threading
 import warnings
 import weakref
@@ -54,8 +53,6 @@ _ACC = int(mujoco.mjtStage.mjSTAGE_ACC)
 # How each control step reaches MuJoCo C: an XLA FFI call into envs/native_ffi.cc (no Python),
 # jax.pure_callback into step_host, or the FFI where it builds and the callback otherwise.
 CALLS = ("auto", "ffi", "callback")
-_PROCESS_TOKEN = secrets.randbits(38)
-_IDS = itertools.count(1)
 _NONE = int(mujoco.mjtStage.mjSTAGE_NONE)
 
 
@@ -185,9 +182,7 @@ class NativeStepper:
             warnings.warn(f"backend='mujoco': the FFI handlers did not build, so each control step goes "
                           f"through jax.pure_callback (slower): {e}", RuntimeWarning, stacklevel=4)
             return
-        # Random high bits: an executable from another process (a persistent compilation cache)
-        # names no stepper of this one, rather than another env's.
-        ident = (_PROCESS_TOKEN << 24) | next(_IDS)
+        ident = stepper_id(self.model, self.frame_skip, self.fields)
         sizes = (ctypes.c_int * max(1, len(self.fields)))(*(int(np.prod(self.shapes[f])) for f in self.fields))
         error = ctypes.create_string_buffer(256)
         if not lib.mppn_native_register(ident, ctypes.c_void_p(self.model._address), self.frame_skip,
@@ -283,6 +278,20 @@ class NativeStepper:
             data.raw, ctrl.astype(jnp.float32), vmap_method="broadcast_all",
         )
         return self._wrap(raw, fields)
+
+
+def stepper_id(model, frame_skip: int, fields: Tuple[str, ...]) -> int:
+    """The FFI attribute that names a stepper: a content key of what the handlers step with
+    (the model's bytes, solver options included, the frame skip and the returned fields).
+
+    The id is baked into the compiled program, so a key of content (not a per-process counter)
+    lets JAX's persistent compilation cache serve the program to another process, where the same
+    env registers the same id; equal steppers in one process share one registration (counted).
+    """
+    buf = np.empty(mujoco.mj_sizeModel(model), np.uint8)
+    mujoco.mj_saveModel(model, None, buf)
+    digest = hashlib.sha256(buf.tobytes() + f"|{int(frame_skip)}|{','.join(fields)}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & ((1 << 62) - 1)  # an int64 attribute, never negative
 
 
 def _failed(call, **kwargs):

@@ -55,12 +55,14 @@ struct Stepper {
 };
 
 std::mutex g_mu;
-std::map<int64_t, std::shared_ptr<Stepper>> g_steppers;
+// id -> (stepper, registrations). Ids are content keys (Python derives them from the model's
+// bytes, frame skip and fields), so steppers of equal content share one entry, counted.
+std::map<int64_t, std::pair<std::shared_ptr<Stepper>, int64_t>> g_steppers;
 
 std::shared_ptr<Stepper> Find(int64_t id) {
   std::lock_guard<std::mutex> lock(g_mu);
   auto it = g_steppers.find(id);
-  return it == g_steppers.end() ? nullptr : it->second;
+  return it == g_steppers.end() ? nullptr : it->second.first;
 }
 
 // Components of the state row (offset into a row, size).
@@ -224,10 +226,19 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(MppnNativeReset, ResetImpl,
 
 extern "C" {
 
-// Register a copy of model; fields is a comma-separated list of the returned fields, sizes their
-// floats per member. Returns 0 and writes error on failure.
+// Register a copy of model under id; fields is a comma-separated list of the returned fields,
+// sizes their floats per member. An id already registered names the same content: it is counted
+// again and keeps its stepper. Returns 0 and writes error on failure.
 int mppn_native_register(int64_t id, const mjModel* model, int frame_skip, const char* fields, const int* sizes,
                          char* error, int error_sz) {
+  {
+    std::lock_guard<std::mutex> lock(g_mu);
+    auto it = g_steppers.find(id);
+    if (it != g_steppers.end()) {
+      it->second.second += 1;
+      return 1;
+    }
+  }
   auto s = std::make_shared<Stepper>();
   s->model = mj_copyModel(nullptr, model);
   if (!s->model) {
@@ -246,14 +257,17 @@ int mppn_native_register(int64_t id, const mjModel* model, int frame_skip, const
     start = end + 1;
   }
   std::lock_guard<std::mutex> lock(g_mu);
-  g_steppers[id] = s;
+  auto inserted = g_steppers.emplace(id, std::make_pair(s, int64_t{1}));
+  if (!inserted.second) inserted.first->second.second += 1;  // registered meanwhile: the same content
   return 1;
 }
 
-// Forget a stepper; calls still running keep their own reference to it.
+// Drop one registration of id; the last one forgets the stepper (calls still running keep their
+// own reference to it).
 void mppn_native_unregister(int64_t id) {
   std::lock_guard<std::mutex> lock(g_mu);
-  g_steppers.erase(id);
+  auto it = g_steppers.find(id);
+  if (it != g_steppers.end() && --it->second.second <= 0) g_steppers.erase(it);
 }
 
 }  // extern "C"
