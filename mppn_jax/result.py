@@ -142,6 +142,11 @@ def _jsonable(x):
     return x
 
 
+# Jitted, once per shape: run eagerly, every operation of the HV recursion compiled a program of
+# its own for each new front size (about 190 small compiles, 13 s, per run with a known front).
+_front_metrics = jax.jit(metrics.front_metrics, static_argnames=("partition", "dedup", "duplicate_tol"))
+
+
 def true_front_metrics(problem: Problem, weights: np.ndarray) -> Optional[Dict[str, Any]]:
     """MPHV/HV of the problem's known front in the run's units, or ``None``."""
     if problem.true_front is None:
@@ -149,7 +154,7 @@ def true_front_metrics(problem: Problem, weights: np.ndarray) -> Optional[Dict[s
     f = jnp.asarray(problem.true_front, jnp.float32)
     g = (f - problem.low) / (problem.high - problem.low)
     scale = problem.hv_scale
-    pm = metrics.front_metrics(
+    pm = _front_metrics(
         g, jnp.ones((g.shape[0],), bool), problem.partition, jnp.asarray(weights, jnp.float32),
         raw_scale=jnp.asarray(scale, jnp.float32),
     )
@@ -205,9 +210,10 @@ def build_result(config: Config, problem: Problem, static, knobs, front_fn, stat
         final["consensus_mphv_fraction_of_true"] = (
             float(final["consensus_mphv"]) / true["mphv"] if true["mphv"] > 0 else None
         )
-        a_g = (np.asarray(st.archive.fitness)[arch_valid] - problem.low) / (problem.high - problem.low)
-        am = metrics.front_metrics(
-            jnp.asarray(a_g, jnp.float32), None, problem.partition, knobs.params.weights,
+        # The whole archive with its mask: one shape (the archive's size) whatever its fill.
+        a_g = (np.asarray(st.archive.fitness) - problem.low) / (problem.high - problem.low)
+        am = _front_metrics(
+            jnp.asarray(a_g, jnp.float32), jnp.asarray(arch_valid), problem.partition, knobs.params.weights,
             raw_scale=jnp.asarray(problem.hv_scale),
         )
         final["archive_mphv"] = float(am["mphv"])
