@@ -98,6 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--count-flops", action="store_true",
                      help="count the generation step's FLOPs into results.json (compiles the step once more)")
     run.add_argument("--out", metavar="DIR", help="output folder (required unless --resume)")
+    cache = run.add_mutually_exclusive_group()
+    cache.add_argument("--compile-cache", metavar="DIR",
+                       help="folder of JAX's persistent compilation cache: a second run of the same shapes loads "
+                            "its programs instead of compiling them (default: $MPPN_JAX_CACHE/xla, "
+                            "~/.cache/mppn_jax/xla, or JAX_COMPILATION_CACHE_DIR when that is set)")
+    cache.add_argument("--no-compile-cache", action="store_true", help="compile everything afresh, write no cache")
     dist = run.add_argument_group("several processes (docs/scale.md): every process runs the same command with its "
                                   "own --process-id; process 0 writes the files")
     dist.add_argument("--coordinator", metavar="HOST:PORT", help="address of process 0 and a free port on it")
@@ -241,6 +247,15 @@ def main(argv=None) -> int:
             # A process that never comes makes the others wait here, silently otherwise.
             print(f"process {args.process_id} of {args.num_processes}: waiting up to {args.init_timeout} s for every "
                   f"process to join at {args.coordinator}", file=sys.stderr, flush=True)
+        # Before the first compile: JAX opens its persistent cache once.
+        if args.no_compile_cache:
+            import jax
+
+            jax.config.update("jax_enable_compilation_cache", False)
+        else:
+            from mppn_jax import persistent_cache
+
+            persistent_cache.enable(args.compile_cache)
         # Before anything starts JAX's backends (the config and the problem may make arrays).
         distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed,
                                heartbeat_timeout_s=args.heartbeat_timeout, initialization_timeout_s=args.init_timeout)
