@@ -16,7 +16,7 @@ from mujoco import mjx
 
 import envs
 from envs.mjx_unroll import unroll_small_ops
-from mppn_jax.compile import compiler_options
+from tests.mjx_probe import FAST_COMPILE
 
 
 def _primitives(fn, *args):
@@ -148,7 +148,7 @@ def test_mjx_step_is_unchanged_to_float32_rounding():
 
     def run(f):
         scan = jax.jit(lambda d: jax.lax.scan(lambda d, _: (jax.vmap(f)(d), None), d, None, length=10)[0])
-        return scan.lower(data).compile(compiler_options=compiler_options())(data)
+        return scan.lower(data).compile(compiler_options=FAST_COMPILE)(data)  # a tolerance check
 
     a, b = run(step), run(fast)
     np.testing.assert_allclose(b.qpos, a.qpos, atol=1e-5)

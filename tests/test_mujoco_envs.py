@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 import envs
-from mppn_jax.compile import compiler_options
+from tests.mjx_probe import FAST_COMPILE
 from tests.mujoco_oracle import c_rollout
 
 AVAILABLE = [n for n in envs.MUJOCO_ENVS if __import__("importlib").util.find_spec(envs._MUJOCO[n]) is not None]
@@ -86,9 +86,10 @@ def _run(env, actions) -> Rollout:
         p0 = env.physics(s0.data)
         return (p0.qpos, p0.qvel, s0.obs), jax.lax.scan(body, s0, actions)[1]
 
-    # One compile per env and backend; without the fusion emitters (vmapped MJX kinematics of
-    # the pusher's chain are pathologically slow with them, mppn_jax.compile.compiler_options).
-    fn = jax.jit(jax.vmap(run)).lower(keys, actions).compile(compiler_options=compiler_options())
+    # One compile per env and backend, with the engine's options (without the fusion emitters,
+    # vmapped MJX kinematics of the pusher's chain are pathologically slow) at the cheap
+    # optimisation level of tolerance checks (tests/mjx_probe.py).
+    fn = jax.jit(jax.vmap(run)).lower(keys, actions).compile(compiler_options=FAST_COMPILE)
     (q0, v0, o0), (qpos, qvel, reward, obs, metrics) = jax.device_get(fn(keys, actions))
     return Rollout(env, q0, v0, o0, actions, qpos, qvel, reward, obs, metrics)
 

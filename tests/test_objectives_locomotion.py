@@ -2,64 +2,19 @@
 
 Hand-made states: ``env.reset(key)``, then ``qpos``/``qvel`` edited on ``state.data`` (and
 ``mjx.forward`` to refresh the kinematics), then one ``env.step``. Every case of an env runs in
-one compiled probe (one compile per env). Expected values are computed independently:
+one compiled probe (one compile per env, ``tests/mjx_probe.py``). Expected values are computed independently:
 speeds from the change of ``qpos`` (the root slide joints) over ``dt``, the energy by hand from
 the actuator ctrl ranges, the head height from MuJoCo C kinematics of the torso capsule.
 """
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
 
 import envs
-
-KEY = jax.random.PRNGKey(0)
-
-
-# Compile-time budget: one un-vmapped probe per env, compiled with cheap XLA:CPU backend
-# settings (about half the compile time of the defaults; these tests run a handful of steps).
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
-
-
-def run_cases(env, cases):
-    """cases: {name: (qpos offsets {index: value}, qvel {index: value}, action (nu,))}.
-
-    Each case: reset with ``KEY``, add the offsets to ``qpos``, set ``qvel``, ``mjx.forward``,
-    one ``env.step``. Returns per case the reset / edited / stepped ``qpos``, the stepped
-    ``qvel``, the terms by objective name and the metrics.
-    """
-    nq, nv = env.mj_model.nq, env.mj_model.nv
-
-    def probe(dq, qv, a):
-        s0 = env.reset(KEY)
-        data = s0.data.replace(qpos=s0.data.qpos + dq, qvel=qv)
-        data = mjx.forward(env.mjx_model, data)
-        s1 = env.step(s0.replace(data=data), a)
-        return s0.data.qpos, data.qpos, s1.data.qpos, s1.data.qvel, s1.reward, s1.metrics
-
-    args = (jnp.zeros(nq), jnp.zeros(nv), jnp.zeros(env.action_size))
-    compiled = jax.jit(probe).lower(*args).compile(compiler_options=FAST_COMPILE)
-    res = {}
-    for name, (q, v, a) in cases.items():
-        dq, qv = np.zeros(nq, np.float32), np.zeros(nv, np.float32)
-        for j, x in q.items():
-            dq[j] = x
-        for j, x in v.items():
-            qv[j] = x
-        a = np.asarray(a, np.float32)
-        out = compiled(jnp.asarray(dq), jnp.asarray(qv), jnp.asarray(a))
-        q_reset, q0, q1, v1, reward, metrics = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), out)
-        res[name] = dict(
-            q_reset=q_reset, q0=q0, q1=q1, v1=v1, action=a,
-            terms={o.name: reward[k] for k, o in enumerate(env.objectives)},
-            metrics=metrics,
-        )
-    return res
+from tests.mjx_probe import run_cases
 
 
 def hand_energy(env, action, alpha):
