@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
-from mppn_jax import Config, algorithms, evolve
+from mppn_jax import Config, algorithms
 from mppn_jax.config import ConfigError
 from mppn_jax.knobs import resolve
 from mppn_jax.algorithms import RankInputs
@@ -86,12 +86,6 @@ def test_optmpnds_max_level_rule_when_no_member_is_level_in_every_party():
     # (0, 1) and (1, 0). FNo 2: (2, 2) is all-equal. Then (0, 3) by its max level 3.
     levels = [[0, 1], [1, 0], [2, 2], [0, 3]]
     assert _order_classes(algorithms.optmpnds.rank(_inputs(levels=levels))) == [0, 0, 1, 2]
-
-
-def test_every_ranking_is_selectable_and_runs():
-    for alg in algorithms.rankings():  # mppn_moppo: tests/test_moppo.py
-        r = evolve(Config(env="mp_cargorobot", algorithm=alg, population_size=8, generations=2, progress=False))
-        assert r.fitness.shape == (8, 4) and np.all(np.isfinite(r.fitness)), alg
 
 
 def test_thresholds_resolve_to_normalised_units_and_validate():

@@ -31,11 +31,20 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MUJOCO_ENVS = ("mp_halfcheetah", "mp_hopper", "mp_walker", "mp_swimmer", "mp_pusher", "mp_humanoid")
 
 
-def _python(code, **env_changes):
+def _start(code, **env_changes):
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "MPPN_JAX_CPU_DEVICES")}
     env.update(env_changes)
-    return subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True,
-                          timeout=600)
+    return subprocess.Popen([sys.executable, "-c", code], env=env, cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _finish(p):
+    out, err = p.communicate(timeout=600)
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+
+def _python(code, **env_changes):
+    return _finish(_start(code, **env_changes))
 
 
 COUNT = "import mppn_jax, jax; print(jax.local_device_count())"
@@ -43,13 +52,14 @@ COUNT = "import mppn_jax, jax; print(jax.local_device_count())"
 
 def test_one_cpu_device_per_core_unless_the_user_chose():
     cores = len(os.sched_getaffinity(0))
-    runs = {
-        "default": _python(COUNT),
-        "env var": _python(COUNT, MPPN_JAX_CPU_DEVICES="1"),
-        "xla flag wins": _python(COUNT, MPPN_JAX_CPU_DEVICES="1", XLA_FLAGS="--xla_force_host_platform_device_count=3"),
-        "jax started first": _python("import jax; jax.numpy.zeros(1); " + COUNT),
-        "jax config wins": _python("import jax; jax.config.update('jax_num_cpu_devices', 3); " + COUNT),
+    started = {  # all at once: each is an import, mostly waiting on the disk and one core
+        "default": _start(COUNT),
+        "env var": _start(COUNT, MPPN_JAX_CPU_DEVICES="1"),
+        "xla flag wins": _start(COUNT, MPPN_JAX_CPU_DEVICES="1", XLA_FLAGS="--xla_force_host_platform_device_count=3"),
+        "jax started first": _start("import jax; jax.numpy.zeros(1); " + COUNT),
+        "jax config wins": _start("import jax; jax.config.update('jax_num_cpu_devices', 3); " + COUNT),
     }
+    runs = {name: _finish(p) for name, p in started.items()}
     for name, r in runs.items():
         assert r.returncode == 0, (name, r.stderr[-2000:])
     got = {name: int(r.stdout.strip().splitlines()[-1]) for name, r in runs.items()}

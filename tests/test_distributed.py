@@ -11,8 +11,8 @@ process fails all with the same line.
 
 Every child runs ``python -m mppn_jax run`` with a wall-clock bound and is killed in
 ``finally``; ports come from binding port 0 on 127.0.0.1. To fit a 2-core machine, the
-children share a persistent compilation cache: the MP-CargoRobot runs after the first reuse its
-compiles.
+children share a persistent compilation cache (the suite's, tests/conftest.py): the runs after the
+first of each kind reuse its compiles.
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ def _env(devices: int, cache: str) -> dict:
     flags = os.environ.get("XLA_FLAGS", "")
     return {**os.environ, "PYTHONPATH": ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""),
             "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={devices}".strip(),
-            "JAX_COMPILATION_CACHE_DIR": cache}
+            # the suite's own cache (tests/conftest.py) where it has one
+            "JAX_COMPILATION_CACHE_DIR": os.environ.get("JAX_COMPILATION_CACHE_DIR") or cache}
 
 
 class Children:

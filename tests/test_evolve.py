@@ -325,13 +325,23 @@ def test_cli_config_file_with_flag_override(tmp_path):
 
 def test_step_flops_grow_linearly_with_horizon():
     # XLA counts a scan body once; the engine adds the T - 1 missing env steps. If it did not,
-    # the FLOPs would not depend on T at all.
+    # the FLOPs would not depend on T at all. T = 4 and 8 count the step as evolve does
+    # (CompileCache.step_flops) on the state's shapes only, one compile each; T = 16 is a run.
+    from mppn_jax.compile import DEFAULT_CACHE
+
+    base = Config(env="mp_cargorobot", population_size=4, generations=2, hidden_sizes=(8,), archive_size=8,
+                  progress=False, count_flops=True)
     flops = {}
-    for horizon in (4, 8, 16):
-        r = evolve(Config(env="mp_cargorobot", population_size=4, generations=1, horizon=horizon,
-                          hidden_sizes=(8,), archive_size=8, progress=False, count_flops=True))
-        flops[horizon] = r.flops["per_generation"]
+    for horizon in (4, 8):
+        config = base.replace(horizon=horizon)
+        problem = DEFAULT_CACHE.problem(config)
+        static, knobs, eps = resolve(config, problem)
+        engine = DEFAULT_CACHE.jitted(static, problem).engine
+        state = jax.eval_shape(engine.init, jax.random.PRNGKey(0), knobs, eps)
+        flops[horizon], _ = DEFAULT_CACHE.step_flops(static, problem, state, jax.random.PRNGKey(1), knobs)
+    r = evolve(base.replace(horizon=16))
+    flops[16] = r.flops["per_generation"]
     d1, d2 = flops[8] - flops[4], flops[16] - flops[8]
     assert d1 > 0
     np.testing.assert_allclose(d2, 2 * d1, rtol=0.02)
-    assert r.flops["run"] == pytest.approx(flops[16] * 1)
+    assert r.flops["run"] == pytest.approx(flops[16] * 2)

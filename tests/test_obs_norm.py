@@ -117,7 +117,8 @@ def test_a_saved_policy_with_its_normaliser_reproduces_its_objectives(tmp_path):
     npz = np.load(tmp_path / "front.npz", allow_pickle=False)
     assert npz["obs_mean"].shape == (len(r.front_objectives), r.problem.observation_size)
     norm = obs_norm.Normaliser(jnp.asarray(npz["obs_mean"]), jnp.asarray(npz["obs_std"]))
-    f, _ = r.problem.evaluate_normalised(jax.random.PRNGKey(123), jnp.asarray(npz["params"]), norm)
+    # jitted: eagerly, every operation of the rollout compiled on its own (30 s)
+    f, _ = jax.jit(r.problem.evaluate_normalised)(jax.random.PRNGKey(123), jnp.asarray(npz["params"]), norm)
     np.testing.assert_allclose(np.asarray(f), npz["objectives"], rtol=1e-6)
     # A calibration rollout, the initial evaluation, then G generations of N members, d = 5 steps.
     assert r.obs_stats["count"] == (4 + 2) * 8 * 5

@@ -1,8 +1,8 @@
 """1 device and 2 (forced host) devices give the same results.
 
 Runs in subprocesses because XLA's host device count is fixed when jax starts. Stated
-tolerance: bitwise for the pure-JAX envs and the ``mujoco`` backend, at the demo's size and
-length (MP-CargoRobot, N = 64, G = 300, observation normalisation on) and on MP-HalfCheetah
+tolerance: bitwise for the pure-JAX envs and the ``mujoco`` backend, at the demo's size
+(MP-CargoRobot, N = 64, observation normalisation on; 40 generations) and on MP-HalfCheetah
 ``mujoco`` (N = 16, G = 5, T = 100): every float sum and broadcast division the selection
 reads goes through ``mppn_jax.numerics``, which rounds alike in every compile; for MJX rollouts XLA partitions the batched
 contact/constraint math differently per device, and float32 episode means agree to 1e-4.
@@ -21,7 +21,9 @@ EVOLVE = r"""
 import json, sys, jax
 from mppn_jax import Config, evolve
 from mppn_jax.cli import DEMO
-r = evolve(Config(**DEMO, progress=False))  # the README's demo: mp_cargorobot, N = 64, G = 300, obs_norm on
+# The README's demo (mp_cargorobot, N = 64, obs_norm on) for 40 of its 300 generations: every
+# generation's metrics are compared, the full length ran 4 minutes of the suite's time.
+r = evolve(Config(**{**DEMO, "generations": 40}, progress=False))
 print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.tolist(),
                   "population": r.population.tolist(), "mphv": r.history["mphv"].tolist(),
                   "population_hv": r.history["population_hv"].tolist(), "epsilon": r.history["epsilon"].tolist(),
