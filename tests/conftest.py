@@ -42,3 +42,57 @@ def load_benchmark():
         return loaded[name]
 
     return load
+
+
+# ---- where the time goes: MPPN_JAX_TEST_COMPILE_REPORT=1 ---------------------------------------
+# Per test, the seconds JAX spent tracing, lowering and compiling (XLA) and the programs it loaded
+# from the persistent cache, in this process (children not counted); the 25 dearest tests and
+# the totals are printed at the end. A development aid (docs/performance.md, "Test-suite time").
+_COMPILE_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+                   "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+                   "/jax/core/compile/backend_compile_duration": "compile_s"}
+_compile_report: dict = {}
+_current_test = ["(collection)"]
+
+
+def pytest_configure(config):
+    if not os.environ.get("MPPN_JAX_TEST_COMPILE_REPORT"):
+        return
+    import jax
+
+    def on_duration(event, duration, **kwargs):
+        field = _COMPILE_EVENTS.get(event)
+        if field is not None:
+            row = _compile_report.setdefault(_current_test[0], {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0,
+                                                                "compiles": 0, "cache_hits": 0})
+            row[field] += duration
+            row["compiles"] += field == "compile_s"
+
+    def on_event(event, **kwargs):
+        if event == "/jax/compilation_cache/cache_hits":
+            _compile_report.setdefault(_current_test[0], {"trace_s": 0.0, "lower_s": 0.0, "compile_s": 0.0,
+                                                          "compiles": 0, "cache_hits": 0})["cache_hits"] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(on_duration)
+    jax.monitoring.register_event_listener(on_event)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _current_test[0] = item.nodeid
+    yield
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _compile_report:
+        return
+    rows = sorted(_compile_report.items(), key=lambda kv: -(kv[1]["trace_s"] + kv[1]["lower_s"] + kv[1]["compile_s"]))
+    tr = terminalreporter
+    tr.section("JAX trace / lower / compile seconds per test (this process)")
+    for name, r in rows[:25]:
+        tr.write_line(f"{r['trace_s']:7.1f} {r['lower_s']:7.1f} {r['compile_s']:7.1f} {r['compiles']:5d} "
+                      f"{r['cache_hits']:4d}  {name}")
+    tot = {k: sum(r[k] for r in _compile_report.values()) for k in ("trace_s", "lower_s", "compile_s", "compiles",
+                                                                    "cache_hits")}
+    tr.write_line(f"total: trace {tot['trace_s']:.0f} s, lower {tot['lower_s']:.0f} s, XLA compile "
+                  f"{tot['compile_s']:.0f} s over {tot['compiles']} compiles; {tot['cache_hits']} loaded from the cache")
