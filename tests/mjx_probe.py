@@ -22,6 +22,25 @@ FAST_COMPILE = {**(compiler_options() or {}), "xla_backend_optimization_level": 
                 "xla_llvm_disable_expensive_passes": True}
 
 
+def primitive_names(jaxpr) -> set:
+    """Every primitive's name in ``jaxpr`` (a ``Jaxpr`` or ``ClosedJaxpr``), sub-jaxprs of
+    control flow and calls included."""
+    names = set()
+
+    def walk(j):
+        for e in j.eqns:
+            names.add(e.primitive.name)
+            for p in e.params.values():
+                for q in p if isinstance(p, (tuple, list)) else (p,):
+                    if hasattr(q, "eqns"):
+                        walk(q)
+                    elif hasattr(q, "jaxpr") and hasattr(q.jaxpr, "eqns"):
+                        walk(q.jaxpr)
+
+    walk(getattr(jaxpr, "jaxpr", jaxpr))
+    return names
+
+
 def run_cases(env, cases):
     """cases: {name: (qpos offsets {index: value}, qvel {index: value}, action (nu,))}.
 

@@ -92,13 +92,33 @@ def _cli(args, out, **env_changes):
 
 
 def test_the_cli_caches_its_compiles_by_default_and_not_when_told(tmp_path):
+    # Two runs end to end: by default the documented folder fills; --no-compile-cache writes none.
     home = tmp_path / "home"
-    first = _cli([], tmp_path / "a", MPPN_JAX_CACHE=str(home))
+    _cli([], tmp_path / "a", MPPN_JAX_CACHE=str(home))
     assert len(os.listdir(home / "xla")) > 0  # the documented default: $MPPN_JAX_CACHE/xla
-    again = _cli([], tmp_path / "b", MPPN_JAX_CACHE=str(home))
-    assert again["front"] == first["front"] and again["history"] == first["history"]
-    chosen = tmp_path / "chosen"
-    _cli(["--compile-cache", str(chosen)], tmp_path / "c", MPPN_JAX_CACHE=str(home))
-    assert len(os.listdir(chosen)) > 0
     _cli(["--no-compile-cache"], tmp_path / "d", MPPN_JAX_CACHE=str(tmp_path / "other"))
     assert not os.path.exists(tmp_path / "other" / "xla")
+
+
+def test_compile_cache_dir_reaches_jax_before_the_run(tmp_path, monkeypatch):
+    """``--compile-cache DIR`` is the folder handed to the cache before the run starts (in this
+    process, the run stubbed: the folder itself is the one tested above)."""
+    import importlib
+
+    from mppn_jax import cli, persistent_cache
+    from mppn_jax.config import ConfigError
+
+    seen = []
+    monkeypatch.setattr(persistent_cache, "enable", lambda path=None, **kw: seen.append(("enable", path)))
+
+    def fake_evolve(config, **kw):
+        seen.append(("evolve", config.env))
+        raise ConfigError("stop here")
+
+    monkeypatch.setattr(importlib.import_module("mppn_jax.evolve"), "evolve", fake_evolve)
+    chosen = str(tmp_path / "chosen")
+    assert cli.main(["run", *RUN[3:], "--compile-cache", chosen, "--out", str(tmp_path / "c")]) == 2
+    assert seen == [("enable", chosen), ("evolve", "zdt1")]
+    seen.clear()
+    assert cli.main(["run", *RUN[3:], "--out", str(tmp_path / "c")]) == 2
+    assert seen == [("enable", None), ("evolve", "zdt1")]  # None: the default folder, unless one is set

@@ -62,6 +62,8 @@ def test_one_signal_stops_at_a_generation_boundary_and_saves(tmp_path, signum):
     done = results["final"]["generations"]
     assert results["final"]["interrupted"] is True and results["final"]["signal"] == signal.Signals(signum).name
     assert 25 <= done < 1_000_000 and len(results["history"]["mphv"]) == done
+    if signum != signal.SIGINT:
+        return  # one handler serves both signals: the resume below is checked once
     # the checkpoint holds the generations done, not the last periodic one
     code = subprocess.run([sys.executable, "-m", "mppn_jax", "run", "--resume", str(out / "checkpoint.npz"),
                            "--generations", str(done + 3), "--no-progress"], cwd=ROOT, capture_output=True, text=True)

@@ -16,24 +16,11 @@ from mujoco import mjx
 
 import envs
 from envs.mjx_unroll import unroll_small_ops
-from tests.mjx_probe import FAST_COMPILE
+from tests.mjx_probe import FAST_COMPILE, primitive_names
 
 
 def _primitives(fn, *args):
-    names = set()
-
-    def walk(jaxpr):
-        for e in jaxpr.eqns:
-            names.add(e.primitive.name)
-            for p in e.params.values():
-                for q in p if isinstance(p, (tuple, list)) else (p,):
-                    if hasattr(q, "eqns"):
-                        walk(q)
-                    elif hasattr(q, "jaxpr") and hasattr(q.jaxpr, "eqns"):
-                        walk(q.jaxpr)
-
-    walk(jax.make_jaxpr(fn)(*args).jaxpr)
-    return names
+    return primitive_names(jax.make_jaxpr(fn)(*args))
 
 
 def _spd(rng, batch, n):
@@ -155,10 +142,5 @@ def test_mjx_step_is_unchanged_to_float32_rounding():
     np.testing.assert_allclose(b.qvel, a.qvel, atol=1e-3)
 
 
-def test_the_humanoid_env_calls_no_lapack_kernel():
-    env = envs.make("mp_humanoid", backend="mjx")  # nv = 27: the column-oriented forms
-    keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    state = jax.eval_shape(jax.vmap(env.reset), keys)  # traced only, never run
-    action = jnp.zeros((2, env.action_size))
-    for fn, args in ((jax.vmap(env.reset), (keys,)), (jax.vmap(env.step), (state, action))):
-        assert not {"cholesky", "triangular_solve"} & _primitives(fn, *args)
+# Every MJX env's reset and step call no LAPACK kernel either: tests/test_mujoco_envs.py checks
+# the jaxpr its rollouts compile (test_mjx_rollout_calls_no_lapack_kernel).

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 import envs
-from tests.mjx_probe import FAST_COMPILE
+from tests.mjx_probe import FAST_COMPILE, primitive_names
 from tests.mujoco_oracle import c_rollout
 
 AVAILABLE = [n for n in envs.MUJOCO_ENVS if __import__("importlib").util.find_spec(envs._MUJOCO[n]) is not None]
@@ -58,6 +58,7 @@ class Rollout(NamedTuple):
     reward: np.ndarray  # (E, T, M)
     obs: np.ndarray  # (E, T, obs)
     metrics: dict  # name -> (E, T)
+    primitives: set  # every primitive the rollout's jaxpr holds
 
 
 def _actions(env) -> np.ndarray:
@@ -89,9 +90,10 @@ def _run(env, actions) -> Rollout:
     # One compile per env and backend, with the engine's options (without the fusion emitters,
     # vmapped MJX kinematics of the pusher's chain are pathologically slow) at the cheap
     # optimisation level of tolerance checks (tests/mjx_probe.py).
-    fn = jax.jit(jax.vmap(run)).lower(keys, actions).compile(compiler_options=FAST_COMPILE)
+    traced = jax.jit(jax.vmap(run)).trace(keys, actions)
+    fn = traced.lower().compile(compiler_options=FAST_COMPILE)
     (q0, v0, o0), (qpos, qvel, reward, obs, metrics) = jax.device_get(fn(keys, actions))
-    return Rollout(env, q0, v0, o0, actions, qpos, qvel, reward, obs, metrics)
+    return Rollout(env, q0, v0, o0, actions, qpos, qvel, reward, obs, metrics, primitive_names(traced.jaxpr))
 
 
 @pytest.fixture(scope="module", params=AVAILABLE)
@@ -131,6 +133,15 @@ def test_no_nan_over_random_rollout(rollout):
 def test_metrics_hold_each_objective_term(rollout):
     for i, o in enumerate(rollout.env.objectives):
         np.testing.assert_array_equal(np.asarray(rollout.metrics[o.name]), rollout.reward[..., i])
+
+
+def test_mjx_rollout_calls_no_lapack_kernel(rollout):
+    """jaxlib's batched LAPACK kernels wait on XLA's intra-op pool from inside a pool thread (with
+    a device per core that deadlocked the MP-Humanoid rollout at N = 256): envs/mjx_unroll.py
+    rewrites MJX's factorisations, so the vmapped reset and steps hold none (MP-Humanoid, nv = 27,
+    takes the column-oriented forms)."""
+    assert "scan" in rollout.primitives  # the walk reached into the program
+    assert not {"cholesky", "triangular_solve"} & rollout.primitives
 
 
 def test_mjx_tracks_mujoco_c(rollout):

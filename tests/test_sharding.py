@@ -35,7 +35,10 @@ import json, jax, envs
 from mppn_jax.rollout import env_problem
 problem = env_problem(envs.make("mp_halfcheetah", backend="mjx"), horizon=5, hidden_sizes=(16,))
 params = problem.init(jax.random.PRNGKey(0), 8)
-f = jax.jit(problem.evaluate)(jax.random.PRNGKey(1), params)
+key = jax.random.PRNGKey(1)
+# a tolerance check: the cheap optimisation level (tests/mjx_probe.py)
+from tests.mjx_probe import FAST_COMPILE
+f = jax.jit(problem.evaluate).lower(key, params).compile(compiler_options=FAST_COMPILE)(key, params)
 print(json.dumps({"devices": jax.local_device_count(), "fitness": f.tolist()}))
 """
 
