@@ -27,6 +27,17 @@ if COMPILE_CACHE != "off":
 
 import pytest  # noqa: E402
 
+# ---- workers -----------------------------------------------------------------------------------
+# pyproject's addopts run the suite on pytest-xdist workers, a file per worker at a time
+# (docs/performance.md, "Test-suite time"). Ordering the dearest files first was measured slower
+# (29:18 against 26:50): their child processes then overlapped.
+if importlib.util.find_spec("xdist") is not None:  # a hook pytest refuses without the plugin
+
+    def pytest_xdist_auto_num_workers(config):
+        """``-n auto``: a worker per core, at most 4 (each holds up to ~5 GiB at its peak, and the
+        suite's tests spawn processes of their own)."""
+        return max(1, min(4, len(os.sched_getaffinity(0))))
+
 
 @pytest.fixture(scope="session")
 def load_benchmark():
