@@ -28,6 +28,9 @@ import time
 import numpy as np
 import pytest
 
+# Child processes end to end: runs in CI; `-m "not slow"` skips it locally (docs/performance.md).
+pytestmark = pytest.mark.slow
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BOUND_S = 420  # any child still running after this is killed (the test fails, never hangs)
 CARGO = ["--env", "mp_cargorobot", "--population-size", "64", "--generations", "20"]

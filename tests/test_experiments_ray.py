@@ -24,6 +24,9 @@ import pytest
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 import ray  # noqa: E402
 
+# Child processes end to end: runs in CI; `-m "not slow"` skips it locally (docs/performance.md).
+pytestmark = pytest.mark.slow
+
 GRID = ["run", "--preset", "smoke", "--envs", "mp_cargorobot", "--algorithms", "mppn"]
 # What may differ between two runs of one cell: timings, the machine's record, and XLA's FLOP
 # count of the compiled step, which counts the program as split over the run's devices.

@@ -23,6 +23,9 @@ import pytest
 
 from mppn_jax.config import Config
 
+# Child processes end to end: runs in CI; `-m "not slow"` skips it locally (docs/performance.md).
+pytestmark = pytest.mark.slow
+
 evolve_mod = importlib.import_module("mppn_jax.evolve")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ZDT1 = ["--env", "zdt1", "--population-size", "16", "--generations", "1000000", "--checkpoint-every", "25"]

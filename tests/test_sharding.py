@@ -16,6 +16,10 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
+
+# Child processes end to end: runs in CI; `-m "not slow"` skips it locally (docs/performance.md).
+pytestmark = pytest.mark.slow
 
 EVOLVE = r"""
 import json, sys, jax
