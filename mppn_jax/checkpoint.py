@@ -131,6 +131,10 @@ def read_header(path: str) -> Dict[str, Any]:
         raise CheckpointError(f"{what}: not an mppn-jax checkpoint (its config is not an object)")
     if header.get("format", FORMAT) != FORMAT:
         raise CheckpointError(f"{what}: format {header.get('format')!r}; allowed: {FORMAT!r}")
+    if "fill" not in config:  # written before SPEC revision 3: mppn ranked by the level sum
+        from mppn_jax.algorithms.mppn import LEGACY_FILL
+
+        config = {**config, "fill": LEGACY_FILL}
     if isinstance(config.get("env"), str) and isinstance(config.get("env_options", {}), dict):
         import envs  # an older checkpoint's physics made explicit (backend, solver preset)
 

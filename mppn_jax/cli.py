@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
              "or mujoco (MuJoCo C threads)",
     )
     run.add_argument("--algorithm", choices=algorithms.names(), help="ranking: mppn (paper), mpnds (ablation), a baseline (docs/method.md §8) or mppn_moppo, mppn with PPO (§10; its knobs: --config)")
+    run.add_argument("--fill", choices=algorithms.FILLS,
+                     help="mppn's order inside each ε group: rank (default; NSGA-II's rank over all "
+                          "objectives, then crowding), level_sum (revision 2's Σ L_k) or crowding alone "
+                          "(docs/method.md §4)")
     run.add_argument(
         "--epsilon-init", type=float, nargs="+", metavar="EPS",
         help="initial negotiation vector, one value or one per party (e.g. 0.8 0.2; docs/method.md §8)",
@@ -135,6 +139,7 @@ def config_from_args(args):
     flags = {
         "env": args.env,
         "algorithm": args.algorithm,
+        "fill": args.fill,
         "population_size": args.population_size,
         "generations": args.generations,
         "horizon": args.horizon,

@@ -78,6 +78,11 @@ class Config:
         tau: joint threshold τ; ``None`` = N / 2.
         reference: per party ``"ideal"`` or a raw-units target vector of that party's objectives;
             a single ``"ideal"`` applies to all parties.
+        fill: how ``mppn`` (and ``mppn_moppo``) order the members inside each ε group
+            (docs/method.md §4; SPEC revision 3): ``"rank"`` (NSGA-II's non-domination rank over
+            all M normalised objectives, then crowding: Alg. 2 line 20's crowded comparison),
+            ``"level_sum"`` (``Σ_k L_k``, then crowding: revision 2's key, which earlier results
+            used) or ``"crowding"`` (crowding alone). Other algorithms ignore it.
         metric_weights: MPHV/MPSP weights per party; ``None`` = 1 − epsilon_init.
         constraint_thresholds: raw-units thresholds ``d_i`` for the safety objectives (those of
             parties 2..K, in objective order), used by ``cnsga2`` (``f_i ≥ d_i``) and by
@@ -151,6 +156,7 @@ class Config:
     epsilon_max: PerParty = 1.0
     tau: Optional[float] = None
     reference: Union[str, Tuple[Reference, ...]] = "ideal"
+    fill: str = "rank"
     metric_weights: Optional[Tuple[float, ...]] = None
     constraint_thresholds: Optional[Tuple[float, ...]] = None
     hard_constraints: bool = False
@@ -270,6 +276,8 @@ class Config:
                     _fail("reference", self.reference, "entries 'ideal' or a tuple of finite numbers")
                 if not isinstance(r, str) and not all(is_num(x) for x in r):
                     _fail("reference", self.reference, "entries 'ideal' or a tuple of finite numbers")
+        if self.fill not in algorithms.FILLS:
+            _fail("fill", self.fill, " | ".join(algorithms.FILLS))
         if self.metric_weights is not None and not all(is_num(w) and w >= 0 for w in self.metric_weights):
             _fail("metric_weights", self.metric_weights, "None or one number >= 0 per party")
         if self.constraint_thresholds is not None and (

@@ -157,8 +157,8 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         clip, lo, hi = True, np.array([-SBX_DEFAULT_BOX]), np.array([SBX_DEFAULT_BOX])
     else:
         clip, lo, hi = False, np.zeros((1,)), np.zeros((1,))
-    algorithm = algorithms.get(config.algorithm)
-    if algorithms.REGISTRY.get(algorithm.name) is not algorithm:  # the registered ones are tested
+    algorithm = algorithms.with_fill(algorithms.get(config.algorithm), config.fill)
+    if not algorithms.is_builtin(algorithm):  # the package's own are tested
         algorithms.check_ranking(algorithm, 2 * config.population_size, problem.partition)
     moppo = _moppo_static(config, problem, algorithm)
     static = StaticConfig(

@@ -20,7 +20,8 @@ from mppn_jax.knobs import resolve
 from mppn_jax.compile import DEFAULT_CACHE, CompileCache
 from mppn_jax.policy import make_policy
 
-PAPER = dict(policy="mlp", obs_norm=False, variation="de", F=0.5, CR=0.9)
+# Revision 2's settings (before observation normalisation and the rank fill key): what the digests below ran.
+PAPER = dict(policy="mlp", obs_norm=False, variation="de", F=0.5, CR=0.9, fill="level_sum")
 
 
 def _stats_of(rows):

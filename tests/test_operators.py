@@ -36,13 +36,14 @@ mp_dom_jit = jax.jit(sorting.mp_dominance_matrix, static_argnames=("partition",)
 mp_nd_jit = jax.jit(sorting.mp_nondominated, static_argnames=("partition",))
 
 crowd_jit = jax.jit(sorting.crowding_distance)
-rank_mppn_jit = jax.jit(algorithms.mppn.rank)
+# Revision 2's key, (group, Σ L_k) (fill="level_sum"): the golden cases below were derived for it.
+rank_mppn_jit = jax.jit(algorithms.mppn.rank_by_level_sum)
 rank_mpnds_jit = jax.jit(algorithms.mpnds.rank)
 
 
 @jax.jit
 def select_mppn(inputs, dup):
-    return selection.environmental_selection(inputs.g, inputs.valid, algorithms.mppn.rank(inputs), dup)
+    return selection.environmental_selection(inputs.g, inputs.valid, algorithms.mppn.rank_by_level_sum(inputs), dup)
 
 
 @jax.jit

@@ -27,13 +27,18 @@ from mppn_jax.algorithms.base import (
 from mppn_jax.errors import ConfigError
 
 __all__ = [
-    "Algorithm", "RankInputs", "REGISTRY", "get", "names", "rankings", "name_of", "check_ranking",
+    "Algorithm", "RankInputs", "REGISTRY", "FILLS", "get", "with_fill", "is_builtin", "names", "rankings", "name_of",
+    "check_ranking",
     "accept_all", "epsilon_accepts", "keep_epsilon", "negotiate_epsilon", "mp_front", "summed_ranks",
 ]
 
 REGISTRY = MappingProxyType({
     m.ALGORITHM.name: m.ALGORITHM for m in (mppn, mpnds, nsga2, cnsga2, optmpnds, optmpnds2, mppn_moppo)
 })
+# The fill keys of the ε-negotiating algorithms (``Config.fill``; docs/method.md §4).
+FILLS = mppn.FILLS
+# Every built-in value, the registered ones and their fill variants (tested; never re-checked).
+_BUILTIN = (*REGISTRY.values(), *mppn.VARIANTS.values(), *mppn_moppo.VARIANTS.values())
 # The functions every Algorithm must hold (``policy_gradient`` is a flag).
 FUNCTIONS = ("rank", "accepts", "negotiate", "scored_front")
 
@@ -70,6 +75,29 @@ def get(algorithm: Union[str, Algorithm]) -> Algorithm:
         return REGISTRY[algorithm]
     raise ConfigError(f"config.algorithm: got {algorithm!r}; allowed: {' | '.join(names())} "
                       "or an mppn_jax.algorithms.Algorithm value")
+
+
+def with_fill(algorithm: Algorithm, fill: str) -> Algorithm:
+    """``algorithm`` with the fill key ``fill`` inside its ε groups: for ``mppn`` and
+    ``mppn_moppo`` their variant (docs/method.md §4); any other algorithm, the user's own
+    included, unchanged (its ``rank`` is its own).
+
+    Raises:
+        ConfigError: ``fill`` is not one of ``FILLS``.
+    """
+    if fill not in FILLS:
+        raise ConfigError(f"config.fill: got {fill!r}; allowed: {' | '.join(FILLS)}")
+    if algorithm is REGISTRY["mppn"]:
+        return mppn.VARIANTS[fill]
+    if algorithm is REGISTRY["mppn_moppo"]:
+        return mppn_moppo.VARIANTS[fill]
+    return algorithm
+
+
+def is_builtin(algorithm: Algorithm) -> bool:
+    """Whether ``algorithm`` is one of the package's own values (a registered one or a fill
+    variant of one)."""
+    return any(algorithm is a for a in _BUILTIN)
 
 
 def name_of(algorithm: Union[str, Algorithm]) -> str:

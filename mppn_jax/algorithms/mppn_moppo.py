@@ -1,15 +1,22 @@
 """MPPN-MORL with party-selective MOPPO (paper App. D.5, Alg. 3, Table 5; docs/method.md §10).
 
-``mppn``'s ranking and negotiation, plus a PPO refinement of a subset of the DE offspring
-before they are evaluated (``policy_gradient=True``; the engine runs it through
-``mppn_jax.moppo``, configured by ``Config``'s ``moppo_*`` and ``ppo_*`` fields).
+``mppn``'s ranking (with the run's fill key, ``Config.fill``) and negotiation, plus a PPO
+refinement of a subset of the DE offspring before they are evaluated (``policy_gradient=True``;
+the engine runs it through ``mppn_jax.moppo``, configured by ``Config``'s ``moppo_*`` and
+``ppo_*`` fields).
 """
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 from mppn_jax.algorithms import mppn
 from mppn_jax.algorithms.base import Algorithm
 
-ALGORITHM = Algorithm(name="mppn_moppo", rank=mppn.rank, accepts=mppn.ALGORITHM.accepts,
-                      negotiate=mppn.ALGORITHM.negotiate, scored_front=mppn.ALGORITHM.scored_front,
-                      policy_gradient=True)
+VARIANTS = MappingProxyType({
+    fill: Algorithm(name="mppn_moppo", rank=mppn.RANKS[fill], accepts=mppn.ALGORITHM.accepts,
+                    negotiate=mppn.ALGORITHM.negotiate, scored_front=mppn.ALGORITHM.scored_front,
+                    policy_gradient=True)
+    for fill in mppn.FILLS
+})
+ALGORITHM = VARIANTS[mppn.DEFAULT_FILL]
