@@ -1,0 +1,71 @@
+"""``mppn``'s fill keys side by side on one config (SPEC revision 3 §4; docs/method.md §4): the
+front's final MPHV, its best over the run and their ratio (the "no decay" target of issue 28:
+final ≥ 0.97 × best), the consensus' size and MPHV and the final ε, per key and seed.
+
+    python benchmarks/fill_keys.py                                   # the demo (MP-CargoRobot, N 64, G 300)
+    python benchmarks/fill_keys.py --seeds 0 1 2 --fills rank level_sum
+    python benchmarks/fill_keys.py --out benchmarks/results/fill_keys_demo.json
+    python benchmarks/fill_keys.py --config run.json                 # any Config fields (JSON) instead of the demo
+
+A short budget for choosing between keys, not the paper-budget grid (``experiments.py``).
+Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from mppn_jax import Config, algorithms, evolve  # noqa: E402
+from mppn_jax.cli import DEMO  # noqa: E402
+from mppn_jax.runfiles import versions  # noqa: E402
+
+
+def one(fields: dict, fill: str, seed: int) -> dict:
+    r = evolve(Config(**{**fields, "seed": seed, "fill": fill, "progress": False}))
+    h = np.asarray(r.history["mphv"], np.float64)
+    return {"fill": fill, "seed": seed, "final_mphv": float(h[-1]), "best_mphv": float(h.max()),
+            "best_generation": int(h.argmax()) + 1, "final_over_best": float(h[-1] / h.max()),
+            "front_size": int(r.final["front_size"]), "consensus_size": int(len(r.consensus_indices)),
+            "consensus_mphv": float(r.final["consensus_mphv"]),
+            "final_epsilon": [float(x) for x in np.asarray(r.history["epsilon"])[-1]]}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--fills", nargs="+", choices=algorithms.FILLS, default=list(algorithms.FILLS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--config", help="a JSON file of Config fields (default: the demo's)")
+    ap.add_argument("--out", help="also write the JSON here")
+    args = ap.parse_args(argv)
+    fields = dict(DEMO)
+    if args.config:
+        with open(args.config) as fh:
+            fields = json.load(fh)
+    cells = [one(fields, fill, seed) for fill in args.fills for seed in args.seeds]
+    summary = {}
+    for fill in args.fills:
+        mine = [c for c in cells if c["fill"] == fill]
+        final = [c["final_mphv"] for c in mine]
+        summary[fill] = {"final_mphv_mean": statistics.mean(final),
+                         "final_mphv_std": statistics.pstdev(final),
+                         "min_final_over_best": min(c["final_over_best"] for c in mine)}
+    doc = {"config": {k: v for k, v in fields.items()}, "seeds": args.seeds, "summary": summary, "cells": cells,
+           "versions": versions()}
+    text = json.dumps(doc, indent=1)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as fh:
+            fh.write(text + "\n")
+    return doc
+
+
+if __name__ == "__main__":
+    main()
