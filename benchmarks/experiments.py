@@ -67,7 +67,11 @@ SETTINGS = {
     "linear_gauss002": {"policy": "linear", "obs_norm": True, "variation": "gaussian", "sigma": 0.02},
     "linear_gauss005": {"policy": "linear", "obs_norm": True, "variation": "gaussian", "sigma": 0.05},
     "linear_sbx": {"policy": "linear", "obs_norm": True, "variation": "sbx"},
+    # mppn as SPEC revision 2 ranked it (docs/method.md §4): what every cell before revision 3 ran.
+    "level_sum": {"fill": "level_sum"},
 }
+# Algorithms whose ranking reads Config.fill.
+FILLED = ("mppn", "mppn_moppo")
 DEFAULT_ENVS = ("mp_cargorobot", "mp_ftn5", "mp_ftn6", "mp_ftn7", "mp_halfcheetah", "mp_swimmer")
 
 
@@ -225,11 +229,37 @@ def run_serial(jobs: list[Job], out: str) -> None:
         print(summary(record), flush=True)
 
 
+def check_finished_fill(jobs: list[Job], out: str) -> None:
+    """Refuse to resume a grid whose finished ``mppn`` cells ranked by another fill key than the
+    jobs would (a cell written before SPEC revision 3 has no ``fill`` and ran ``level_sum``):
+    skipping them as done would report revision 2's ranking under the new one's name.
+
+    Raises:
+        SystemExit: 2, after one line on stderr naming the first such cell and the way out.
+    """
+    stale = []
+    for job in jobs:
+        path = cell_path(out, job) + ".json"
+        if job.config.algorithm in FILLED and os.path.exists(path):
+            with open(path) as fh:
+                ran = json.load(fh).get("config", {}).get("fill", "level_sum")
+            if ran != job.config.fill:
+                stale.append((job.name, ran, job.config.fill))
+    if stale:
+        name, ran, want = stale[0]
+        print(f"error: {len(stale)} finished cell(s) ranked by another fill key than this grid's (e.g. {name}: "
+              f"fill {ran}, here {want}); "
+              "cells from before SPEC revision 3 ran level_sum: move them, run into another --out, or pass "
+              "--settings level_sum for revision 2's ranking", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def cmd_run(args) -> int:
     """Run (or resume) the grid; the number of cells that failed (only Ray reports failures: the
     serial runner stops at the first)."""
     os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
     jobs = grid_jobs(args)
+    check_finished_fill(jobs, args.out)
     if args.ray is None:
         run_serial(jobs, args.out)
         return 0

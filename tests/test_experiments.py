@@ -102,3 +102,28 @@ def test_into_docs_names_a_missing_marker(experiments, grid, tmp_path):
     with pytest.raises(ValueError, match="grid figures"):
         experiments.main(["report", "--out", out, "--into-docs", str(doc)])
     assert doc.read_text() == "<!-- grid tables -->\n<!-- /grid tables -->\n"
+
+
+def test_a_finished_cell_of_another_fill_key_is_refused_not_skipped(experiments, grid, tmp_path, capsys):
+    """A grid resumed over cells written before SPEC revision 3 (no ``fill``: they ranked by the
+    level sum) must not skip them as done under the new default's name."""
+    import shutil
+
+    out, argv = grid
+    copy = str(tmp_path / "grid")
+    shutil.copytree(out, copy)
+    cells = os.path.join(copy, "cells")
+    for alg in ("mppn", "mpnds"):  # mpnds reads no fill key: its cell stays valid
+        path = os.path.join(cells, f"mp_cargorobot__{alg}__s1.json")
+        cell = json.load(open(path))
+        assert cell["config"].pop("fill") == "rank"
+        json.dump(cell, open(path, "w"))
+    before = {c: os.path.getmtime(os.path.join(cells, c)) for c in os.listdir(cells)}
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        experiments.main(argv[:-1] + [copy])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "\n" not in err
+    assert err.startswith("error: 1 finished cell(s) ranked by another fill key than this grid's "
+                          "(e.g. mp_cargorobot__mppn__s1: fill level_sum, here rank)"), err
+    assert before == {c: os.path.getmtime(os.path.join(cells, c)) for c in os.listdir(cells)}
