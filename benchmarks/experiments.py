@@ -70,8 +70,6 @@ SETTINGS = {
     # mppn as SPEC revision 2 ranked it (docs/method.md §4): what every cell before revision 3 ran.
     "level_sum": {"fill": "level_sum"},
 }
-# Algorithms whose ranking reads Config.fill.
-FILLED = ("mppn", "mppn_moppo")
 DEFAULT_ENVS = ("mp_cargorobot", "mp_ftn5", "mp_ftn6", "mp_ftn7", "mp_halfcheetah", "mp_swimmer")
 
 
@@ -237,12 +235,15 @@ def check_finished_fill(jobs: list[Job], out: str) -> None:
     Raises:
         SystemExit: 2, after one line on stderr naming the first such cell and the way out.
     """
+    from mppn_jax import algorithms
+    from mppn_jax.algorithms.mppn import LEGACY_FILL
+
     stale = []
     for job in jobs:
         path = cell_path(out, job) + ".json"
-        if job.config.algorithm in FILLED and os.path.exists(path):
+        if algorithms.reads_fill(job.config.algorithm) and os.path.exists(path):
             with open(path) as fh:
-                ran = json.load(fh).get("config", {}).get("fill", "level_sum")
+                ran = json.load(fh).get("config", {}).get("fill", LEGACY_FILL)
             if ran != job.config.fill:
                 stale.append((job.name, ran, job.config.fill))
     if stale:

@@ -57,7 +57,7 @@ def main(argv=None) -> dict:
         summary[fill] = {"final_mphv_mean": statistics.mean(final),
                          "final_mphv_std": statistics.pstdev(final),
                          "min_final_over_best": min(c["final_over_best"] for c in mine)}
-    doc = {"config": {k: v for k, v in fields.items()}, "seeds": args.seeds, "summary": summary, "cells": cells,
+    doc = {"config": dict(fields), "seeds": args.seeds, "summary": summary, "cells": cells,
            "versions": versions()}
     text = json.dumps(doc, indent=1)
     print(text)

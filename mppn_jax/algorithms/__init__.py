@@ -27,8 +27,8 @@ from mppn_jax.algorithms.base import (
 from mppn_jax.errors import ConfigError
 
 __all__ = [
-    "Algorithm", "RankInputs", "REGISTRY", "FILLS", "get", "with_fill", "is_builtin", "names", "rankings", "name_of",
-    "check_ranking",
+    "Algorithm", "RankInputs", "REGISTRY", "FILLS", "get", "with_fill", "reads_fill", "is_builtin", "names", "rankings",
+    "name_of", "check_ranking",
     "accept_all", "epsilon_accepts", "keep_epsilon", "negotiate_epsilon", "mp_front", "summed_ranks",
 ]
 
@@ -37,8 +37,8 @@ REGISTRY = MappingProxyType({
 })
 # The fill keys of the ε-negotiating algorithms (``Config.fill``; docs/method.md §4).
 FILLS = mppn.FILLS
-# Every built-in value, the registered ones and their fill variants (tested; never re-checked).
-_BUILTIN = (*REGISTRY.values(), *mppn.VARIANTS.values(), *mppn_moppo.VARIANTS.values())
+# Each fill variant of the algorithms that read the fill key -> all its family's variants by key.
+_FAMILY = {a: fam for fam in (mppn.VARIANTS, mppn_moppo.VARIANTS) for a in fam.values()}
 # The functions every Algorithm must hold (``policy_gradient`` is a flag).
 FUNCTIONS = ("rank", "accepts", "negotiate", "scored_front")
 
@@ -77,27 +77,24 @@ def get(algorithm: Union[str, Algorithm]) -> Algorithm:
                       "or an mppn_jax.algorithms.Algorithm value")
 
 
-def with_fill(algorithm: Algorithm, fill: str) -> Algorithm:
-    """``algorithm`` with the fill key ``fill`` inside its ε groups: for ``mppn`` and
-    ``mppn_moppo`` their variant (docs/method.md §4); any other algorithm, the user's own
-    included, unchanged (its ``rank`` is its own).
+def reads_fill(algorithm: Union[str, Algorithm]) -> bool:
+    """Whether ``algorithm`` (a name or a value) ranks by ``Config.fill``: ``mppn`` and
+    ``mppn_moppo``, in any of their variants."""
+    return get(algorithm) in _FAMILY
 
-    Raises:
-        ConfigError: ``fill`` is not one of ``FILLS``.
-    """
-    if fill not in FILLS:
-        raise ConfigError(f"config.fill: got {fill!r}; allowed: {' | '.join(FILLS)}")
-    if algorithm is REGISTRY["mppn"]:
-        return mppn.VARIANTS[fill]
-    if algorithm is REGISTRY["mppn_moppo"]:
-        return mppn_moppo.VARIANTS[fill]
-    return algorithm
+
+def with_fill(algorithm: Algorithm, fill: str) -> Algorithm:
+    """``algorithm`` with the fill key ``fill`` (one of ``FILLS``, as ``Config`` validates it)
+    inside its ε groups: for ``mppn`` and ``mppn_moppo`` their variant (docs/method.md §4); any
+    other algorithm, the user's own included, unchanged (its ``rank`` is its own)."""
+    family = _FAMILY.get(algorithm)
+    return algorithm if family is None else family[fill]
 
 
 def is_builtin(algorithm: Algorithm) -> bool:
     """Whether ``algorithm`` is one of the package's own values (a registered one or a fill
     variant of one)."""
-    return any(algorithm is a for a in _BUILTIN)
+    return algorithm in _FAMILY or any(algorithm is a for a in REGISTRY.values())
 
 
 def name_of(algorithm: Union[str, Algorithm]) -> str:

@@ -58,8 +58,6 @@ def rank_by_group(inputs: RankInputs) -> jax.Array:
 
 
 RANKS = MappingProxyType({"rank": rank_by_nondomination, "level_sum": rank_by_level_sum, "crowding": rank_by_group})
-# Kept for code written against revision 2, where ``mppn.rank`` was the level sum.
-rank = rank_by_nondomination
 
 # One value per fill key, built once, so a config's algorithm is always the same (hashable) value.
 VARIANTS = MappingProxyType({

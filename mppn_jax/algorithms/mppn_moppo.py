@@ -11,12 +11,7 @@ from __future__ import annotations
 from types import MappingProxyType
 
 from mppn_jax.algorithms import mppn
-from mppn_jax.algorithms.base import Algorithm
 
-VARIANTS = MappingProxyType({
-    fill: Algorithm(name="mppn_moppo", rank=mppn.RANKS[fill], accepts=mppn.ALGORITHM.accepts,
-                    negotiate=mppn.ALGORITHM.negotiate, scored_front=mppn.ALGORITHM.scored_front,
-                    policy_gradient=True)
-    for fill in mppn.FILLS
-})
+VARIANTS = MappingProxyType({fill: a._replace(name="mppn_moppo", policy_gradient=True)
+                             for fill, a in mppn.VARIANTS.items()})
 ALGORITHM = VARIANTS[mppn.DEFAULT_FILL]
