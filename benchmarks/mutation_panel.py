@@ -41,8 +41,8 @@ class Mutation(NamedTuple):
 
 MUTATIONS = (
     Mutation("negotiation_prev_hv", "the ε update keeps the old party HVs instead of the new ones",
-             "mppn_jax/negotiation.py", "return NegotiationState(epsilon=new_eps, prev_hv=hv)",
-             "return NegotiationState(epsilon=new_eps, prev_hv=state.prev_hv)",
+             "mppn_jax/negotiation.py", "state.replace(epsilon=new_eps, prev_hv=hv,",
+             "state.replace(epsilon=new_eps, prev_hv=state.prev_hv,",
              ("tests/test_operators.py", "tests/test_negotiation_runs.py")),
     Mutation("selection_invalid_last", "selection drops its first key: invalid members may survive",
              "mppn_jax/selection.py", "(~valid).astype(jnp.int32)))", "jnp.zeros_like(idx)))",
@@ -69,6 +69,12 @@ MUTATIONS = (
              "mppn_jax/negotiation.py", "ok = g[:, None, :] >= threshold[None, :, :]",
              "ok = g[:, None, :] <= threshold[None, :, :]",
              ("tests/test_operators.py", "tests/test_negotiation_runs.py")),
+    Mutation("relaxation_never_expires", "relaxation \"expire\" counts every remembered relaxation, however old",
+             "mppn_jax/negotiation.py", "ring & (age < relax_window)[:, None]", "ring & (age >= 0)[:, None]",
+             ("tests/test_relaxation.py", "tests/test_negotiation_runs.py")),
+    Mutation("relaxation_window_off_by_one", "a relaxation lasts W + 1 generations instead of W",
+             "mppn_jax/negotiation.py", "ring & (age < relax_window)[:, None]", "ring & (age <= relax_window)[:, None]",
+             ("tests/test_relaxation.py", "tests/test_negotiation_runs.py")),
 )
 
 

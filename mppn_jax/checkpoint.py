@@ -135,6 +135,10 @@ def read_header(path: str) -> Dict[str, Any]:
         from mppn_jax.algorithms.mppn import LEGACY_FILL
 
         config = {**config, "fill": LEGACY_FILL}
+    if "relaxation" not in config:  # written before SPEC revision 3: a relaxation lasted (rule 2 alone)
+        from mppn_jax.config import LEGACY_RELAXATION
+
+        config = {**config, "relaxation": LEGACY_RELAXATION}
     if isinstance(config.get("env"), str) and isinstance(config.get("env_options", {}), dict):
         import envs  # an older checkpoint's physics made explicit (backend, solver preset)
 
@@ -164,6 +168,12 @@ def load_checkpoint(path: str, state_template) -> Tuple[Any, np.ndarray, Dict[st
         raise CheckpointError(f"resume: {path}: unreadable or truncated ({type(e).__name__}: {e})") from None
 
 
+# State leaves added after checkpoints were first written (SPEC revision 3), each read by a
+# rule an older run cannot have used (relaxation "expire", reference "initial"), so zeros
+# resume such a run exactly.
+ADDED_LEAVES = (".negotiation.base", ".negotiation.relaxed", ".negotiation.clock", ".negotiation.initial_ref")
+
+
 def _load(path: str, state_template):
     with np.load(path, allow_pickle=False) as data:
         names = _leaf_names(state_template)
@@ -171,6 +181,9 @@ def _load(path: str, state_template):
         leaves = []
         for name, t in zip(names, template_leaves):
             key = f"state/{name}"
+            if key not in data and name in ADDED_LEAVES:
+                leaves.append(jax.numpy.zeros(t.shape, t.dtype))
+                continue
             if key not in data:
                 raise CheckpointError(f"resume: {path}: the checkpoint's state does not fit this run (no {key}); "
                                       "it was written by another config or version")

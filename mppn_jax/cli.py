@@ -43,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     import envs
     from mppn_jax.problems import TEST_PROBLEMS
     from mppn_jax import algorithms, distributed
+    from mppn_jax.config import REFERENCES, RELAXATIONS
 
     names = sorted(envs.registered_names()) + sorted(TEST_PROBLEMS)
     parser = argparse.ArgumentParser(prog="python -m mppn_jax", description="MPPN-MORL in JAX.")
@@ -69,6 +70,15 @@ def build_parser() -> argparse.ArgumentParser:
                      help="mppn's order inside each ε group: rank (default; NSGA-II's rank over all "
                           "objectives, then crowding), level_sum (revision 2's Σ L_k) or crowding alone "
                           "(docs/method.md §4)")
+    run.add_argument("--relaxation", choices=RELAXATIONS,
+                     help="how a relaxed ε comes back: expire (default; each relaxation is undone "
+                          "--relax-window generations later), ceiling (never above ε_init) or ratchet "
+                          "(revision 2: until the joint set is large again; docs/method.md §3)")
+    run.add_argument("--relax-window", type=int, metavar="W",
+                     help="generations a relaxation lasts with --relaxation expire (default 5; 1-64)")
+    run.add_argument("--reference", choices=REFERENCES,
+                     help="every party's reference: ideal (default; the best over C each generation) or "
+                          "initial (the initial population's ideal, fixed; Alg. 2 line 8)")
     run.add_argument(
         "--epsilon-init", type=float, nargs="+", metavar="EPS",
         help="initial negotiation vector, one value or one per party (e.g. 0.8 0.2; docs/method.md §8)",
@@ -140,6 +150,9 @@ def config_from_args(args):
         "env": args.env,
         "algorithm": args.algorithm,
         "fill": args.fill,
+        "relaxation": args.relaxation,
+        "relax_window": args.relax_window,
+        "reference": args.reference,
         "population_size": args.population_size,
         "generations": args.generations,
         "horizon": args.horizon,

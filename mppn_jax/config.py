@@ -16,6 +16,7 @@ import numpy as np
 from mppn_jax import algorithms
 from mppn_jax.algorithms import Algorithm
 from mppn_jax.errors import ConfigError
+from mppn_jax.negotiation import RELAX_RING
 from mppn_jax.sorting import DUPLICATE_TOL
 from mppn_jax.policy import ACTIVATIONS, POLICIES
 from mppn_jax.variation import VARIATIONS
@@ -32,6 +33,11 @@ FAMILY_DEFAULTS: Dict[str, Any] = {**PAPER_SETTINGS, "sigma": 0.02}
 # pymoo's convention needs a box for SBX and polynomial mutation; policies have none, so SBX
 # uses |θ| <= this unless param_clip (or the problem's own bounds) says otherwise.
 SBX_DEFAULT_BOX = 1.0
+# How a relaxed ε comes back (docs/method.md §3, D7; SPEC revision 3 §3, rule 3).
+RELAXATIONS = ("expire", "ceiling", "ratchet")
+# What a run written before ``Config.relaxation`` existed (SPEC revision 2) relaxed by.
+LEGACY_RELAXATION = "ratchet"
+REFERENCES = ("ideal", "initial")
 
 
 def _fail(field: str, value: Any, allowed: str) -> None:
@@ -76,13 +82,19 @@ class Config:
         epsilon_min: floor ε_min, in [0, epsilon_init].
         epsilon_max: ceiling ε_max, in [epsilon_init, inf).
         tau: joint threshold τ; ``None`` = N / 2.
-        reference: per party ``"ideal"`` or a raw-units target vector of that party's objectives;
-            a single ``"ideal"`` applies to all parties.
+        reference: per party ``"ideal"`` (the best of each objective over C, every generation),
+            ``"initial"`` (the initial population's ideal, fixed for the run: Alg. 2 line 8) or a
+            raw-units target vector of that party's objectives; a single string applies to all parties.
         fill: how ``mppn`` (and ``mppn_moppo``) order the members inside each ε group
             (docs/method.md §4; SPEC revision 3): ``"rank"`` (NSGA-II's non-domination rank over
             all M normalised objectives, then crowding: Alg. 2 line 20's crowded comparison),
             ``"level_sum"`` (``Σ_k L_k``, then crowding: revision 2's key, which earlier results
             used) or ``"crowding"`` (crowding alone). Other algorithms ignore it.
+        relaxation: how a relaxed ε comes back (docs/method.md §3, D7): ``"expire"`` (each
+            relaxation step is undone ``relax_window`` generations after it was made), ``"ceiling"``
+            (a relaxation never raises ε above ε_init) or ``"ratchet"`` (revision 2: a relaxation
+            lasts until the joint set is large enough again; earlier results used it).
+        relax_window: W of ``relaxation="expire"``, an integer in [1, 64].
         metric_weights: MPHV/MPSP weights per party; ``None`` = 1 − epsilon_init.
         constraint_thresholds: raw-units thresholds ``d_i`` for the safety objectives (those of
             parties 2..K, in objective order), used by ``cnsga2`` (``f_i ≥ d_i``) and by
@@ -157,6 +169,8 @@ class Config:
     tau: Optional[float] = None
     reference: Union[str, Tuple[Reference, ...]] = "ideal"
     fill: str = "rank"
+    relaxation: str = "expire"
+    relax_window: int = 5
     metric_weights: Optional[Tuple[float, ...]] = None
     constraint_thresholds: Optional[Tuple[float, ...]] = None
     hard_constraints: bool = False
@@ -266,18 +280,24 @@ class Config:
         if self.tau is not None and (not is_num(self.tau) or self.tau < 0):
             _fail("tau", self.tau, "None (= population_size / 2) or a number >= 0")
         if isinstance(self.reference, str):
-            if self.reference != "ideal":
-                _fail("reference", self.reference, "'ideal' or one entry per party ('ideal' or a target vector)")
+            if self.reference not in REFERENCES:
+                _fail("reference", self.reference,
+                      "'ideal' | 'initial' or one entry per party ('ideal', 'initial' or a target vector)")
         elif not isinstance(self.reference, tuple) or not self.reference:
-            _fail("reference", self.reference, "'ideal' or one entry per party ('ideal' or a target vector)")
+            _fail("reference", self.reference,
+                  "'ideal' | 'initial' or one entry per party ('ideal', 'initial' or a target vector)")
         else:
             for r in self.reference:
-                if isinstance(r, str) and r != "ideal":
-                    _fail("reference", self.reference, "entries 'ideal' or a tuple of finite numbers")
+                if isinstance(r, str) and r not in REFERENCES:
+                    _fail("reference", self.reference, "entries 'ideal', 'initial' or a tuple of finite numbers")
                 if not isinstance(r, str) and not all(is_num(x) for x in r):
                     _fail("reference", self.reference, "entries 'ideal' or a tuple of finite numbers")
         if self.fill not in algorithms.FILLS:
             _fail("fill", self.fill, " | ".join(algorithms.FILLS))
+        if self.relaxation not in RELAXATIONS:
+            _fail("relaxation", self.relaxation, " | ".join(RELAXATIONS))
+        if not is_int(self.relax_window) or not (1 <= self.relax_window <= RELAX_RING):
+            _fail("relax_window", self.relax_window, f"an integer in [1, {RELAX_RING}]")
         if self.metric_weights is not None and not all(is_num(w) and w >= 0 for w in self.metric_weights):
             _fail("metric_weights", self.metric_weights, "None or one number >= 0 per party")
         if self.constraint_thresholds is not None and (

@@ -88,14 +88,18 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     def party_hv(g, valid):
         return jnp.stack([metrics.hypervolume(sorting.party_columns(g, p), valid) for p in partition])
 
-    def acceptance(g, valid, epsilon, knobs):
-        ref = negotiation.reference_point(g, valid, knobs.tables.ref_fixed, knobs.tables.ref_values)
+    def acceptance(g, valid, neg: NegotiationState, epsilon, knobs):
+        # reference="initial" is fixed at the initial population's ideal (Alg. 2 line 8).
+        initial = knobs.tables.ref_initial
+        fixed = knobs.tables.ref_fixed | initial
+        values = jnp.where(initial, neg.initial_ref, knobs.tables.ref_values)
+        ref = negotiation.reference_point(g, valid, fixed, values)
         return negotiation.acceptance(g, valid, ref, epsilon, member)  # (n, K)
 
-    def scored_sets(g, valid, epsilon, knobs):
-        """The algorithm's ``(front, consensus)`` of ``g`` at ``epsilon`` (docs/method.md §6),
+    def scored_sets(g, valid, neg: NegotiationState, knobs):
+        """The algorithm's ``(front, consensus)`` of ``g`` at ``neg``'s ε (docs/method.md §6),
         among the members no hard-constraint party rejects."""
-        accept = acceptance(g, valid, epsilon, knobs)
+        accept = acceptance(g, valid, neg, neg.epsilon, knobs)
         # A party with a fixed reference and ε_max = 0 is a hard constraint (docs/method.md §3, App. E.2):
         # a member it rejects is not a solution, so it is left out of the front as well.
         fixed_party = jnp.all(jnp.where(jnp.asarray(member), knobs.tables.ref_fixed[None, :], True), axis=1)  # (K,)
@@ -103,8 +107,8 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         feasible = valid & jnp.all(accept | ~hard[None, :], axis=1)
         return algorithm.scored_front(g, feasible, accept, partition, static.duplicate_tol)
 
-    def in_loop_metrics(g, valid, epsilon, knobs):
-        front, consensus = scored_sets(g, valid, epsilon, knobs)
+    def in_loop_metrics(g, valid, neg: NegotiationState, knobs):
+        front, consensus = scored_sets(g, valid, neg, knobs)
         scale = jnp.asarray(raw_scale)
         # The run's tolerance, not the metrics' default: what the front counts as one solution,
         # each party's L_k counts as one too (and nothing else).
@@ -160,7 +164,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
                               static.observation_size if static.obs_norm else None),
             pop, f, valid, knobs.tables.low, knobs.tables.high, partition, static.duplicate_tol, norm,
         )
-        neg = NegotiationState(epsilon=jnp.asarray(epsilon_init, jnp.float32), prev_hv=party_hv(g, valid))
+        neg = negotiation.initial_state(epsilon_init, party_hv(g, valid), negotiation.ideal(g, valid))
         hybrid = None if refiner is None else moppo_lib.initial_state(len(partition))
         return EvolutionState(jnp.int32(0), pop, f, valid, neg, arch, stats, norm, hybrid)
 
@@ -171,7 +175,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
             # MOPPO (docs/method.md §10): refine a subset of Q before it is evaluated. Its key is
             # folded from the generation's, so DE draws the offspring every algorithm would.
             g_p, valid_p = normalise(state.fitness, knobs.tables.low, knobs.tables.high)
-            _, consensus_p = scored_sets(g_p, valid_p & state.valid, state.negotiation.epsilon, knobs)
+            _, consensus_p = scored_sets(g_p, valid_p & state.valid, state.negotiation, knobs)
             now = obs_norm.normaliser(state.obs_stats) if static.obs_norm else None
             offspring, refined, m_moppo = refiner.refine(state.moppo, state.generation, jax.random.fold_in(key, 1),
                                                          offspring, consensus_p, now, knobs)
@@ -184,7 +188,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
         g_c, valid_c = normalise(f_c, knobs.tables.low, knobs.tables.high)
 
         eps = state.negotiation.epsilon
-        accept = algorithm.accepts(acceptance(g_c, valid_c, eps, knobs), valid_c)  # (2N, K)
+        accept = algorithm.accepts(acceptance(g_c, valid_c, state.negotiation, eps, knobs), valid_c)  # (2N, K)
         party_ranks = jnp.stack(
             [sorting.pareto_ranks(sorting.party_columns(g_c, p), valid_c) for p in partition], axis=1
         )  # (2N, K)
@@ -207,7 +211,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
             state.archive, offspring, f_off, valid_c[n:], knobs.tables.low, knobs.tables.high, partition, static.duplicate_tol,
             norm_off,
         )
-        m, _, _ = in_loop_metrics(g, valid, neg.epsilon, knobs)
+        m, _, _ = in_loop_metrics(g, valid, neg, knobs)
         m.update(
             epsilon=neg.epsilon,
             epsilon_used=eps,
@@ -228,7 +232,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     def front(state: EvolutionState, knobs: Knobs):
         """``(front mask (N,), consensus mask (N,), metrics)`` of the population (docs/method.md §6)."""
         g, valid = normalise(state.fitness, knobs.tables.low, knobs.tables.high)
-        m, front_mask, consensus = in_loop_metrics(g, valid & state.valid, state.negotiation.epsilon, knobs)
+        m, front_mask, consensus = in_loop_metrics(g, valid & state.valid, state.negotiation, knobs)
         return front_mask, consensus, m
 
     return Engine(init=init, step=step, front=front)

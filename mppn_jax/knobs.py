@@ -59,6 +59,8 @@ class AlgorithmParams:
     epsilon_min: jax.Array  # (K,)
     epsilon_max: jax.Array  # (K,)
     tau: jax.Array
+    relax_window: jax.Array  # scalar int32: W generations a relaxation lasts; 0 = until rule 1
+    relax_cap: jax.Array  # (K,) the most a relaxation raises ε to
     weights: jax.Array  # (K,) MPHV / MPSP weights
     jain_alpha: jax.Array
 
@@ -72,6 +74,7 @@ class ProblemTables:
     thresholds: jax.Array  # (M,) normalised safety thresholds; -inf on efficiency objectives
     ref_fixed: jax.Array  # (M,) bool: the party's reference is a fixed target
     ref_values: jax.Array  # (M,) normalised fixed reference
+    ref_initial: jax.Array  # (M,) bool: the party's reference is the initial population's ideal
     clip_low: jax.Array  # (D,) or (1,) parameter box
     clip_high: jax.Array
 
@@ -109,7 +112,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         _fail("epsilon_min", config.epsilon_min, f"values <= epsilon_init {eps_init.tolist()}")
     if np.any(eps_max < eps_init):
         _fail("epsilon_max", config.epsilon_max, f"values >= epsilon_init {eps_init.tolist()}")
-    refs = config.reference if isinstance(config.reference, tuple) else ("ideal",) * k
+    refs = config.reference if isinstance(config.reference, tuple) else (config.reference,) * k
     if len(refs) == 1 and k > 1:
         refs = refs * k
     if len(refs) != k:
@@ -117,9 +120,11 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
     low = np.asarray(problem.low, np.float32)
     high = np.asarray(problem.high, np.float32)
     fixed = np.zeros((m,), bool)
+    initial = np.zeros((m,), bool)
     values = np.zeros((m,), np.float32)
     for party, r in zip(problem.partition, refs):
         if isinstance(r, str):
+            initial[list(party)] = r == "initial"
             continue
         if len(r) != len(party):
             _fail("reference", config.reference, f"party with objectives {list(party)} needs {len(party)} values")
@@ -143,7 +148,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         thresholds[safety] = (d - low[safety]) / (high[safety] - low[safety])
     if config.hard_constraints:
         # Weights stay 1 − the configured ε_init (the evaluation does not change with the mode).
-        fixed[safety], values[safety] = True, thresholds[safety]
+        fixed[safety], values[safety], initial[safety] = True, thresholds[safety], False
         for p in range(1, k):
             eps_init[p] = eps_min[p] = eps_max[p] = 0.0
     if weights.shape != (k,):
@@ -189,6 +194,8 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         epsilon_min=f32(eps_min),
         epsilon_max=f32(eps_max),
         tau=f32(tau),
+        relax_window=jnp.asarray(config.relax_window if config.relaxation == "expire" else 0, jnp.int32),
+        relax_cap=f32(eps_init if config.relaxation == "ceiling" else eps_max),
         weights=f32(weights),
         jain_alpha=f32(config.jain_alpha),
     )
@@ -198,6 +205,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         thresholds=f32(thresholds),
         ref_fixed=jnp.asarray(fixed),
         ref_values=f32(values),
+        ref_initial=jnp.asarray(initial),
         clip_low=f32(lo),
         clip_high=f32(hi),
     )

@@ -5,6 +5,12 @@ the other party is temporarily relaxed"), App. E Def. E.1–E.2 and Lemma 1, App
 constraints). Everything works on *normalised* objectives ``g`` (docs/method.md §1), maximised.
 
 Party k accepts x when ``g_i(x) >= ref_i - ε_k`` for all of its objectives i (additive form).
+
+The relaxation of rule 2 is temporary (SPEC revision 3, §3): two numeric knobs choose how it
+comes back (``Config.relaxation``, docs/method.md §3 and D7). ``relax_window`` W > 0 makes
+every relaxation step expire W generations after it was made (a ring of the last
+``RELAX_RING`` generations' relaxations is carried in the state); ``relax_cap`` bounds a relaxed
+ε (ε_max, or ε_init for a ceiling). W = 0 with the cap at ε_max is revision 2's rule, bit for bit.
 """
 
 from __future__ import annotations
@@ -19,17 +25,53 @@ from flax import struct
 from mppn_jax.numerics import divide
 
 
+# The longest ``relax_window``: how many generations of relaxations the state remembers.
+RELAX_RING = 64
+
+
 @struct.dataclass
 class NegotiationState:
-    """Negotiation state carried across generations.
+    """Negotiation state carried across generations (build it with :func:`initial_state`; an
+    algorithm's ``negotiate`` changes it with ``state.replace(...)``).
 
     Attributes:
-        epsilon: ``(K,)`` current tolerances.
+        epsilon: ``(K,)`` current tolerances (what the acceptance test uses).
         prev_hv: ``(K,)`` each party's HV over the previously selected population.
+        base: ``(K,)`` the tolerances without the relaxations still in force: ε_init, shrunk by
+            every rule-1 step (read only when relaxations expire).
+        relaxed: ``(RELAX_RING, K)`` bool ring: which parties were relaxed in each of the last
+            ``RELAX_RING`` generations (slot ``clock % RELAX_RING`` is the newest).
+        clock: scalar int32, the number of updates so far (the ring's write position).
+        initial_ref: ``(M,)`` the initial population's ideal, normalised (``reference="initial"``).
     """
 
     epsilon: jax.Array
     prev_hv: jax.Array
+    base: jax.Array
+    relaxed: jax.Array
+    clock: jax.Array
+    initial_ref: jax.Array
+
+
+def initial_state(epsilon_init, prev_hv: jax.Array, initial_ref: jax.Array) -> NegotiationState:
+    """The state before the first generation.
+
+    Args:
+        epsilon_init: ``(K,)`` ε_init.
+        prev_hv: ``(K,)`` the party HVs of the initial population.
+        initial_ref: ``(M,)`` the initial population's ideal (normalised).
+    """
+    eps = jnp.asarray(epsilon_init, jnp.float32)
+    return NegotiationState(epsilon=eps, prev_hv=jnp.asarray(prev_hv, jnp.float32), base=eps,
+                            relaxed=jnp.zeros((RELAX_RING,) + eps.shape, bool), clock=jnp.int32(0),
+                            initial_ref=jnp.asarray(initial_ref, jnp.float32))
+
+
+def ideal(g: jax.Array, valid: jax.Array) -> jax.Array:
+    """``(M,)`` the best valid value of each objective in ``g`` (0 where no member is valid)."""
+    best = jnp.max(jnp.where(valid[:, None], g, -jnp.inf), axis=0)  # (M,)
+    # With no valid member the ideal is -inf; 0 keeps later arithmetic finite.
+    return jnp.where(jnp.isfinite(best), best, 0.0)
 
 
 def membership(partition: Sequence[Sequence[int]], num_objectives: int) -> np.ndarray:
@@ -46,7 +88,8 @@ def reference_point(
     """Per-objective reference in normalised units (docs/method.md §2).
 
     Objectives whose party uses ``"ideal"`` take the best valid value in ``g``; the others take
-    the fixed (already normalised) value.
+    the fixed (already normalised) value. ``reference="initial"`` is a fixed value too: the
+    engine passes the initial population's ideal as ``fixed_values`` there.
 
     Args:
         g: ``(n, M)`` normalised objectives of the candidate set.
@@ -57,10 +100,7 @@ def reference_point(
     Returns:
         ``(M,)`` reference point.
     """
-    ideal = jnp.max(jnp.where(valid[:, None], g, -jnp.inf), axis=0)  # (M,)
-    # With no valid member the ideal is -inf; 0 keeps later arithmetic finite.
-    ideal = jnp.where(jnp.isfinite(ideal), ideal, 0.0)
-    return jnp.where(fixed_mask, fixed_values, ideal)
+    return jnp.where(fixed_mask, fixed_values, ideal(g, valid))
 
 
 def acceptance(
@@ -93,14 +133,20 @@ def update(
     delta_epsilon: jax.Array,
     epsilon_min: jax.Array,
     epsilon_max: jax.Array,
+    relax_window: jax.Array = 0,
+    relax_cap: jax.Array | None = None,
 ) -> NegotiationState:
     """One negotiation update (docs/method.md §3).
 
     1. ``|F_joint| >= τ``: every party shrinks, ``ε ← max(ε·Δε, ε_min)``.
     2. otherwise each party k whose HV did not increase relaxes every *other* party j:
-       ``ε_j ← min(ε_j / Δε, ε_max_j)``.
+       ``ε_j ← min(ε_j / Δε, cap_j)``.
+    3. with ``relax_window`` W > 0 a relaxation is temporary: ``ε = min(base / Δε^r, cap)``,
+       where ``base`` is ε_init shrunk by every rule-1 step and ``r`` counts the party's
+       relaxations in the last W generations, so each one expires W generations after it was
+       made and ε is back at ``base`` W generations after the stall ends.
 
-    A hard-constraint party (``ε_init = ε_min = ε_max = 0``) stays at 0 under both rules.
+    A hard-constraint party (``ε_init = ε_min = ε_max = 0``) stays at 0 under every rule.
 
     Args:
         state: current state.
@@ -109,17 +155,30 @@ def update(
         tau: joint threshold τ.
         delta_epsilon: Δε in (0, 1).
         epsilon_min: ``(K,)`` floor.
-        epsilon_max: ``(K,)`` ceiling.
+        epsilon_max: ``(K,)`` ceiling of ε.
+        relax_window: scalar int, W in [0, ``RELAX_RING``]; 0 = a relaxation lasts until rule 1
+            shrinks it (revision 2).
+        relax_cap: ``(K,)`` the most a relaxation may raise ε to (≤ ε_max); ``None`` = ε_max.
 
     Returns:
         The updated state (``prev_hv`` becomes ``hv``).
     """
     eps = state.epsilon
+    cap = epsilon_max if relax_cap is None else relax_cap
+    large = joint_size >= tau
     shrunk = jnp.maximum(eps * delta_epsilon, epsilon_min)
     failed = ~(hv > state.prev_hv)  # (K,)
     num_parties = eps.shape[0]
     others = ~jnp.eye(num_parties, dtype=bool)  # [k, j]: j != k
     relax = jnp.any(failed[:, None] & others, axis=0)  # (K,) j relaxed by some failing k != j
-    relaxed = jnp.where(relax, jnp.minimum(divide(eps, delta_epsilon), epsilon_max), eps)
-    new_eps = jnp.where(joint_size >= tau, shrunk, relaxed)
-    return NegotiationState(epsilon=new_eps, prev_hv=hv)
+    relaxed = jnp.where(relax, jnp.minimum(divide(eps, delta_epsilon), cap), eps)
+    lasting = jnp.where(large, shrunk, relaxed)  # rules 1-2 alone (W = 0)
+
+    base = jnp.where(large, jnp.maximum(state.base * delta_epsilon, epsilon_min), state.base)  # (K,)
+    ring = state.relaxed.at[state.clock % RELAX_RING].set(relax & ~large)  # (RELAX_RING, K)
+    age = (state.clock - jnp.arange(RELAX_RING)) % RELAX_RING  # (RELAX_RING,) 0 = this generation
+    live = jnp.sum(ring & (age < relax_window)[:, None], axis=0)  # (K,) relaxations in force
+    expiring = jnp.minimum(divide(base, delta_epsilon ** live.astype(eps.dtype)), cap)
+
+    new_eps = jnp.where(jnp.asarray(relax_window) > 0, expiring, lasting)
+    return state.replace(epsilon=new_eps, prev_hv=hv, base=base, relaxed=ring, clock=state.clock + 1)

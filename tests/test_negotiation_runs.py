@@ -13,7 +13,9 @@ Expected ε sequences are computed by hand from the rule (docs/method.md §3):
 
 1. ``|F_joint| ≥ τ``: every ``ε ← max(ε·Δε, ε_min)``;
 2. otherwise every party k whose HV did not increase relaxes every other party j:
-   ``ε_j ← min(ε_j / Δε, ε_max_j)``.
+   ``ε_j ← min(ε_j / Δε, ε_max_j)``;
+3. with ``relaxation="expire"`` a relaxation lasts W generations: ``ε = base / Δε^r`` (capped),
+   ``r`` = the party's relaxations in the last W generations, ``base`` = ε_init shrunk by rule 1.
 """
 
 from __future__ import annotations
@@ -57,9 +59,9 @@ def improvable():
     return _two_party_problem(0.5)
 
 
-def _run(problem, **knobs):
+def _run(problem, relaxation="ratchet", **knobs):
     cfg = Config(env="custom", algorithm="mppn", population_size=N, generations=GENERATIONS, seed=3,
-                 progress=False, archive_size=16, delta_epsilon=DELTA, **knobs)
+                 progress=False, archive_size=16, delta_epsilon=DELTA, relaxation=relaxation, **knobs)
     return evolve(cfg, problem=problem)
 
 
@@ -84,20 +86,29 @@ def test_tau_zero_shrinks_geometrically_to_the_floor(improvable):
     _check_epsilon_used(r, eps_init)
 
 
-def test_tau_above_2n_relaxes_to_the_ceiling_when_every_hv_stalls():
-    # B's initial grid already holds θ_0 = 1, the box maximum: neither HV can increase, so each
-    # party relaxes the other in every generation; |F_joint| <= 2N < τ, so rule 1 never fires.
-    problem = _two_party_problem(1.0)
-    eps_init, eps_max = np.array([0.1, 0.2]), np.array([0.5, 0.9])
-    r = _run(problem, tau=float(2 * N + 1), epsilon_init=tuple(eps_init), epsilon_min=0.0,
-             epsilon_max=tuple(eps_max))
+@pytest.fixture(scope="module")
+def optimal():
+    """B's initial grid already holds θ_0 = 1, the box maximum: neither HV can ever increase."""
+    return _two_party_problem(1.0)
+
+
+@pytest.mark.parametrize("relaxation", ["ratchet", "expire", "ceiling"])
+def test_tau_above_2n_relaxes_to_the_ceiling_when_every_hv_stalls(optimal, relaxation):
+    # Neither HV can increase, so each party relaxes the other in every generation;
+    # |F_joint| <= 2N < τ, so rule 1 never fires. Under "expire" (W = 3) every relaxation still
+    # in force counts, at most W of them; under "ceiling" none lifts ε above ε_init.
+    eps_init, eps_max, window = np.array([0.1, 0.2]), np.array([0.5, 0.9]), 3
+    r = _run(optimal, relaxation, tau=float(2 * N + 1), epsilon_init=tuple(eps_init), epsilon_min=0.0,
+             epsilon_max=tuple(eps_max), relax_window=window)
     hv = r.history["population_hv"]
     np.testing.assert_allclose(hv, np.broadcast_to([CONSTANT_A, 1.0], hv.shape), rtol=1e-6)  # the premise
     assert np.all(r.history["joint_size"] < 2 * N + 1)
     g = np.arange(1, GENERATIONS + 1)[:, None]
-    want = np.minimum(eps_init[None, :] / DELTA**g, eps_max[None, :])
+    steps = {"ratchet": g, "expire": np.minimum(g, window), "ceiling": 0 * g}[relaxation]
+    want = np.minimum(eps_init[None, :] / DELTA**steps, eps_max[None, :])
     np.testing.assert_allclose(r.history["epsilon"], want, rtol=1e-6)
-    np.testing.assert_allclose(r.history["epsilon"][-1], eps_max, rtol=1e-6)  # 0.1/0.8^12 > 0.5
+    if relaxation == "ratchet":
+        np.testing.assert_allclose(r.history["epsilon"][-1], eps_max, rtol=1e-6)  # 0.1/0.8^12 > 0.5
     _check_epsilon_used(r, eps_init)
 
 
@@ -128,3 +139,28 @@ def test_only_the_other_party_relaxes_when_one_party_alone_stalls(improvable):
         want_a.append(e)
     np.testing.assert_allclose(eps[:, 0], want_a, rtol=1e-6)
     _check_epsilon_used(r, eps_init)
+
+
+def test_an_expired_relaxation_is_undone_in_a_real_run(improvable):
+    """SPEC revision 3 §3, rule 3: under ``relaxation="expire"`` each relaxation of A (made in a
+    generation where B's HV stalled) is undone W generations later, so A's ε rises and comes back
+    to ε_init (τ is out of reach, so rule 1 never shrinks the base). Under the ratchet the same
+    run's ε of A never comes down."""
+    eps_init, eps_max, window = np.array([0.05, 0.05]), np.array([1.0, 0.3]), 2
+    r = _run(improvable, "expire", tau=100.0, epsilon_init=tuple(eps_init), epsilon_min=0.0,
+             epsilon_max=tuple(eps_max), relax_window=window)
+    hv_b = np.concatenate([[0.5], r.history["population_hv"][:, 1]])
+    stalled = ~(np.diff(hv_b) > 0)  # (G,) B's HV did not increase: B relaxes A
+    eps = r.history["epsilon"]
+    g = np.arange(1, GENERATIONS + 1)
+    # A stalls in every generation: B's ε carries min(g, W) live relaxations.
+    np.testing.assert_allclose(eps[:, 1], np.minimum(eps_init[1] / DELTA**np.minimum(g, window), eps_max[1]), rtol=1e-6)
+    live = np.array([stalled[max(0, t - window + 1):t + 1].sum() for t in range(GENERATIONS)])
+    np.testing.assert_allclose(eps[:, 0], np.minimum(eps_init[0] / DELTA**live, eps_max[0]), rtol=1e-6)
+    # The premise and the point: A's ε was raised and, later, was back at ε_init.
+    raised = np.flatnonzero(eps[:, 0] > eps_init[0] * (1 + 1e-6))
+    assert raised.size and np.any(np.isclose(eps[raised[0]:, 0], eps_init[0], rtol=1e-6)), eps[:, 0]
+    _check_epsilon_used(r, eps_init)
+    ratchet = _run(improvable, "ratchet", tau=100.0, epsilon_init=tuple(eps_init), epsilon_min=0.0,
+                   epsilon_max=tuple(eps_max))
+    assert np.all(np.diff(ratchet.history["epsilon"][:, 0]) >= 0)

@@ -564,7 +564,7 @@ def test_acceptance_matches_the_smallest_accepting_epsilon(seed):
 
 
 def _state(eps, prev):
-    return NegotiationState(epsilon=jnp.asarray(eps, jnp.float32), prev_hv=jnp.asarray(prev, jnp.float32))
+    return negotiation.initial_state(eps, prev, jnp.zeros((4,)))
 
 
 def _upd(state, joint, hv, tau, de_, emin, emax, jit=True):

@@ -85,15 +85,16 @@ def accept_all(epsilon_accept: jax.Array, valid: jax.Array) -> jax.Array:
 
 
 def negotiate_epsilon(state: NegotiationState, joint_size: jax.Array, party_hv: jax.Array, params) -> NegotiationState:
-    """The paper's ε update (docs/method.md §3) with the run's τ, Δε and ε bounds."""
+    """The paper's ε update (docs/method.md §3) with the run's τ, Δε, ε bounds and relaxation rule."""
     return negotiation.update(
-        state, joint_size, party_hv, params.tau, params.delta_epsilon, params.epsilon_min, params.epsilon_max
+        state, joint_size, party_hv, params.tau, params.delta_epsilon, params.epsilon_min, params.epsilon_max,
+        params.relax_window, params.relax_cap,
     )
 
 
 def keep_epsilon(state: NegotiationState, joint_size: jax.Array, party_hv: jax.Array, params) -> NegotiationState:
     """ε stays at its initial value; the party HVs are still recorded."""
-    return NegotiationState(epsilon=state.epsilon, prev_hv=party_hv)
+    return state.replace(prev_hv=party_hv)
 
 
 def mp_front(g: jax.Array, valid: jax.Array, accept: jax.Array, partition, duplicate_tol: float):
