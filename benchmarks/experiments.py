@@ -67,8 +67,11 @@ SETTINGS = {
     "linear_gauss002": {"policy": "linear", "obs_norm": True, "variation": "gaussian", "sigma": 0.02},
     "linear_gauss005": {"policy": "linear", "obs_norm": True, "variation": "gaussian", "sigma": 0.05},
     "linear_sbx": {"policy": "linear", "obs_norm": True, "variation": "sbx"},
-    # mppn as SPEC revision 2 ranked it (docs/method.md §4): what every cell before revision 3 ran.
-    "level_sum": {"fill": "level_sum"},
+    # mppn as SPEC revision 2 ran it (docs/method.md §3-§4): ranked by the level sum, ε relaxed by
+    # the ratchet. What every mppn cell before revision 3 ran (their files carry these names).
+    "level_sum": {"fill": "level_sum", "relaxation": "ratchet"},
+    "paper_level_sum": {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.5, "CR": 0.9,
+                        "fill": "level_sum", "relaxation": "ratchet"},
 }
 DEFAULT_ENVS = ("mp_cargorobot", "mp_ftn5", "mp_ftn6", "mp_ftn7", "mp_halfcheetah", "mp_swimmer")
 
@@ -228,30 +231,35 @@ def run_serial(jobs: list[Job], out: str) -> None:
 
 
 def check_finished_fill(jobs: list[Job], out: str) -> None:
-    """Refuse to resume a grid whose finished ``mppn`` cells ranked by another fill key than the
-    jobs would (a cell written before SPEC revision 3 has no ``fill`` and ran ``level_sum``):
-    skipping them as done would report revision 2's ranking under the new one's name.
+    """Refuse to resume a grid whose finished ``mppn`` cells ranked by another fill key or relaxed
+    ε by another rule than the jobs would (a cell written before SPEC revision 3 has neither field
+    and ran ``level_sum`` and ``ratchet``): skipping them as done would report revision 2's method
+    under the new one's name.
 
     Raises:
         SystemExit: 2, after one line on stderr naming the first such cell and the way out.
     """
     from mppn_jax import algorithms
     from mppn_jax.algorithms.mppn import LEGACY_FILL
+    from mppn_jax.config import LEGACY_RELAXATION
 
+    legacy = {"fill": LEGACY_FILL, "relaxation": LEGACY_RELAXATION}
     stale = []
     for job in jobs:
         path = cell_path(out, job) + ".json"
         if algorithms.reads_fill(job.config.algorithm) and os.path.exists(path):
             with open(path) as fh:
-                ran = json.load(fh).get("config", {}).get("fill", LEGACY_FILL)
-            if ran != job.config.fill:
-                stale.append((job.name, ran, job.config.fill))
+                ran = json.load(fh).get("config", {})
+            differ = [(f, ran.get(f, old), getattr(job.config, f)) for f, old in legacy.items()
+                      if ran.get(f, old) != getattr(job.config, f)]
+            if differ:
+                stale.append((job.name,) + differ[0])
     if stale:
-        name, ran, want = stale[0]
-        print(f"error: {len(stale)} finished cell(s) ranked by another fill key than this grid's (e.g. {name}: "
-              f"fill {ran}, here {want}); "
-              "cells from before SPEC revision 3 ran level_sum: move them, run into another --out, or pass "
-              "--settings level_sum for revision 2's ranking", file=sys.stderr)
+        name, field, ran, want = stale[0]
+        print(f"error: {len(stale)} finished cell(s) ran another {field} than this grid's (e.g. {name}: "
+              f"{field} {ran}, here {want}); "
+              "cells from before SPEC revision 3 ran fill level_sum and relaxation ratchet: move them, run into "
+              "another --out, or pass --settings level_sum for revision 2's method", file=sys.stderr)
         raise SystemExit(2)
 
 

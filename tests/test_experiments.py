@@ -116,7 +116,8 @@ def test_a_finished_cell_of_another_fill_key_is_refused_not_skipped(experiments,
     for alg in ("mppn", "mpnds"):  # mpnds reads no fill key: its cell stays valid
         path = os.path.join(cells, f"mp_cargorobot__{alg}__s1.json")
         cell = json.load(open(path))
-        assert cell["config"].pop("fill") == "rank"
+        assert cell["config"].pop("fill") == "rank"  # as a cell before SPEC revision 3: no fill, no relaxation
+        assert cell["config"].pop("relaxation") == "expire"
         json.dump(cell, open(path, "w"))
     before = {c: os.path.getmtime(os.path.join(cells, c)) for c in os.listdir(cells)}
     capsys.readouterr()
@@ -124,6 +125,6 @@ def test_a_finished_cell_of_another_fill_key_is_refused_not_skipped(experiments,
         experiments.main(argv[:-1] + [copy])
     err = capsys.readouterr().err.strip()
     assert e.value.code == 2 and "\n" not in err
-    assert err.startswith("error: 1 finished cell(s) ranked by another fill key than this grid's "
+    assert err.startswith("error: 1 finished cell(s) ran another fill than this grid's "
                           "(e.g. mp_cargorobot__mppn__s1: fill level_sum, here rank)"), err
     assert before == {c: os.path.getmtime(os.path.join(cells, c)) for c in os.listdir(cells)}
