@@ -30,6 +30,7 @@ import csv
 import json
 import os
 import re
+import signal
 import sys
 import time
 from typing import NamedTuple
@@ -116,6 +117,12 @@ def run_cell(config: Config, env_name: str) -> tuple[dict, dict]:
     t0 = time.perf_counter()
     r = evolve(config)
     f, h, c = r.final, r.history, r.config
+    if f.get("interrupted"):
+        # A stopped run is not the cell: written, it would be skipped as done on resume.
+        print(f"{env_name} {config.algorithm} seed {config.seed}: {f['signal']} after {int(f['generations'])} of "
+              f"{config.generations} generations; the cell is not written (rerun the grid to compute it)",
+              file=sys.stderr, flush=True)
+        raise SystemExit(128 + int(getattr(signal, f["signal"])))
     true = f.get("true_front")
     front = np.asarray(r.front_objectives)
     extra = {} if r.front_norm is None else {"obs_mean": r.front_norm["mean"], "obs_std": r.front_norm["std"]}

@@ -128,3 +128,24 @@ def test_a_finished_cell_of_another_fill_key_is_refused_not_skipped(experiments,
     assert err.startswith("error: 1 finished cell(s) ran another fill than this grid's "
                           "(e.g. mp_cargorobot__mppn__s1: fill level_sum, here rank)"), err
     assert before == {c: os.path.getmtime(os.path.join(cells, c)) for c in os.listdir(cells)}
+
+
+def test_an_interrupted_cell_is_not_written(experiments, grid, tmp_path, monkeypatch, capsys):
+    """A cell whose run a signal stopped must not be written: the resumed grid would skip it as
+    done (found when a SIGTERM'd paper grid left a 182-of-300-generation cell behind)."""
+    _, argv = grid
+    real = experiments.evolve
+
+    def stopped(config, **kw):
+        r = real(config, **kw)
+        r.final.update(interrupted=True, signal="SIGTERM")
+        return r
+
+    monkeypatch.setattr(experiments, "evolve", stopped)
+    out = str(tmp_path / "grid")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        experiments.main(argv[:-1] + [out])
+    assert e.value.code == 143
+    assert "mp_cargorobot mppn seed 0: SIGTERM after" in capsys.readouterr().err
+    assert not os.path.exists(os.path.join(out, "cells")) or not os.listdir(os.path.join(out, "cells"))
