@@ -70,11 +70,14 @@ MUTATIONS = (
              "ok = g[:, None, :] <= threshold[None, :, :]",
              ("tests/test_operators.py", "tests/test_negotiation_runs.py")),
     Mutation("relaxation_never_expires", "relaxation \"expire\" counts every remembered relaxation, however old",
-             "mppn_jax/negotiation.py", "ring & (age < relax_window)[:, None]", "ring & (age >= 0)[:, None]",
+             "mppn_jax/negotiation.py", "young = (age < relax_window)[:, None]", "young = (age >= 0)[:, None]",
              ("tests/test_relaxation.py", "tests/test_negotiation_runs.py")),
     Mutation("relaxation_window_off_by_one", "a relaxation lasts W + 1 generations instead of W",
-             "mppn_jax/negotiation.py", "ring & (age < relax_window)[:, None]", "ring & (age <= relax_window)[:, None]",
+             "mppn_jax/negotiation.py", "young = (age < relax_window)[:, None]", "young = (age <= relax_window)[:, None]",
              ("tests/test_relaxation.py", "tests/test_negotiation_runs.py")),
+    Mutation("relaxation_no_take_back", "rule 1 shrinks past a relaxation in force instead of taking it back",
+             "mppn_jax/negotiation.py", "ring = jnp.where(large, ring & ~take_back,", "ring = jnp.where(large, ring,",
+             ("tests/test_relaxation.py",)),
 )
 
 

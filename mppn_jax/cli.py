@@ -71,11 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "objectives, then crowding), level_sum (revision 2's Σ L_k) or crowding alone "
                           "(docs/method.md §4)")
     run.add_argument("--relaxation", choices=RELAXATIONS,
-                     help="how a relaxed ε comes back: expire (default; each relaxation is undone "
-                          "--relax-window generations later), ceiling (never above ε_init) or ratchet "
-                          "(revision 2: until the joint set is large again; docs/method.md §3)")
+                     help="how a relaxed ε comes back: expire (default; a relaxation no shrink took back "
+                          "is undone --relax-window generations later), ceiling (never above ε_init) or ratchet "
+                          "(revision 2: only a shrink takes it back; docs/method.md §3)")
     run.add_argument("--relax-window", type=int, metavar="W",
-                     help="generations a relaxation lasts with --relaxation expire (default 5; 1-64)")
+                     help="generations a relaxation lasts with --relaxation expire (default 10; 1-64)")
     run.add_argument("--reference", choices=REFERENCES,
                      help="every party's reference: ideal (default; the best over C each generation) or "
                           "initial (the initial population's ideal, fixed; Alg. 2 line 8)")

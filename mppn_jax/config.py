@@ -90,11 +90,12 @@ class Config:
             all M normalised objectives, then crowding: Alg. 2 line 20's crowded comparison),
             ``"level_sum"`` (``Σ_k L_k``, then crowding: revision 2's key, which earlier results
             used) or ``"crowding"`` (crowding alone). Other algorithms ignore it.
-        relaxation: how a relaxed ε comes back (docs/method.md §3, D7): ``"expire"`` (each
-            relaxation step is undone ``relax_window`` generations after it was made), ``"ceiling"``
+        relaxation: how a relaxed ε comes back (docs/method.md §3, D7): ``"expire"`` (the
+            ratchet, except that a relaxation no shrink has taken back is undone
+            ``relax_window`` generations after it was made), ``"ceiling"``
             (a relaxation never raises ε above ε_init) or ``"ratchet"`` (revision 2: a relaxation
             lasts until the joint set is large enough again; earlier results used it).
-        relax_window: W of ``relaxation="expire"``, an integer in [1, 64].
+        relax_window: W of ``relaxation="expire"``, an integer in [1, 64] (default 10).
         metric_weights: MPHV/MPSP weights per party; ``None`` = 1 − epsilon_init.
         constraint_thresholds: raw-units thresholds ``d_i`` for the safety objectives (those of
             parties 2..K, in objective order), used by ``cnsga2`` (``f_i ≥ d_i``) and by
@@ -170,7 +171,7 @@ class Config:
     reference: Union[str, Tuple[Reference, ...]] = "ideal"
     fill: str = "rank"
     relaxation: str = "expire"
-    relax_window: int = 5
+    relax_window: int = 10
     metric_weights: Optional[Tuple[float, ...]] = None
     constraint_thresholds: Optional[Tuple[float, ...]] = None
     hard_constraints: bool = False

@@ -142,9 +142,10 @@ def update(
     2. otherwise each party k whose HV did not increase relaxes every *other* party j:
        ``ε_j ← min(ε_j / Δε, cap_j)``.
     3. with ``relax_window`` W > 0 a relaxation is temporary: ``ε = min(base / Δε^r, cap)``,
-       where ``base`` is ε_init shrunk by every rule-1 step and ``r`` counts the party's
-       relaxations in the last W generations, so each one expires W generations after it was
-       made and ε is back at ``base`` W generations after the stall ends.
+       where ``r`` counts the party's relaxations in force. A rule-1 step takes back the newest
+       one in force (or, with none, shrinks ``base``, which starts at ε_init); one that no
+       rule-1 step took back lapses W generations after it was made, so ε is back at ``base``
+       at most W generations after the stall ends. Without lapses this is the ratchet.
 
     A hard-constraint party (``ε_init = ε_min = ε_max = 0``) stays at 0 under every rule.
 
@@ -174,10 +175,21 @@ def update(
     relaxed = jnp.where(relax, jnp.minimum(divide(eps, delta_epsilon), cap), eps)
     lasting = jnp.where(large, shrunk, relaxed)  # rules 1-2 alone (W = 0)
 
-    base = jnp.where(large, jnp.maximum(state.base * delta_epsilon, epsilon_min), state.base)  # (K,)
-    ring = state.relaxed.at[state.clock % RELAX_RING].set(relax & ~large)  # (RELAX_RING, K)
+    # Rule 3 (W > 0): the relaxations in force are the ring's entries younger than W. Rule 1 takes
+    # back the newest one in force before it shrinks the base, as the ratchet's ε·Δε undoes its
+    # last ε/Δε; a relaxation rule 1 never took back lapses W generations after it was made.
+    slot = state.clock % RELAX_RING
     age = (state.clock - jnp.arange(RELAX_RING)) % RELAX_RING  # (RELAX_RING,) 0 = this generation
-    live = jnp.sum(ring & (age < relax_window)[:, None], axis=0)  # (K,) relaxations in force
+    young = (age < relax_window)[:, None]  # (RELAX_RING, 1)
+    ring = state.relaxed.at[slot].set(False)  # the slot written RELAX_RING generations ago is reused
+    in_force = ring & young  # (RELAX_RING, K)
+    held = jnp.any(in_force, axis=0)  # (K,)
+    newest = jnp.argmin(jnp.where(in_force, age[:, None], RELAX_RING + 1), axis=0)  # (K,)
+    take_back = (jnp.arange(RELAX_RING)[:, None] == newest[None, :]) & held[None, :]
+    # A relaxation at the cap changes nothing, so it is not recorded (nothing to take back later).
+    ring = jnp.where(large, ring & ~take_back, ring.at[slot].set(relax & (eps < cap)))
+    base = jnp.where(large & ~held, jnp.maximum(state.base * delta_epsilon, epsilon_min), state.base)  # (K,)
+    live = jnp.sum(ring & young, axis=0)  # (K,) relaxations in force
     expiring = jnp.minimum(divide(base, delta_epsilon ** live.astype(eps.dtype)), cap)
 
     new_eps = jnp.where(jnp.asarray(relax_window) > 0, expiring, lasting)

@@ -41,10 +41,12 @@ SCRIPT = [(0, (0, 0)),  # both fail: both relaxed
           (9, (3, 2)),  # shrink
           (9, (3, 2))]  # shrink
 # Hand-computed from docs/method.md §3 with ε_init = (0.2, 0.2), ε_max = 1, W = 2:
-# expire: ε = base / 0.5^r, r = relaxations of the party in the last 2 generations.
+# expire: ε = base / 0.5^r, r = the party's relaxations in force. Generations 3-4: those of
+# generations 1-2 lapse; 5: none in force, the base shrinks to 0.1; 7: the shrink takes back
+# generation 6's relaxation (the base stays 0.1); 8: the base shrinks to 0.05.
 WANT = {
     "ratchet": [(0.4, 0.4), (0.8, 0.4), (0.8, 0.4), (0.8, 0.4), (0.4, 0.2), (0.8, 0.4), (0.4, 0.2), (0.2, 0.1)],
-    "expire": [(0.4, 0.4), (0.8, 0.4), (0.4, 0.2), (0.2, 0.2), (0.1, 0.1), (0.2, 0.2), (0.1, 0.1), (0.025, 0.025)],
+    "expire": [(0.4, 0.4), (0.8, 0.4), (0.4, 0.2), (0.2, 0.2), (0.1, 0.1), (0.2, 0.2), (0.1, 0.1), (0.05, 0.05)],
     "ceiling": [(0.2, 0.2), (0.2, 0.2), (0.2, 0.2), (0.2, 0.2), (0.1, 0.1), (0.2, 0.2), (0.1, 0.1), (0.05, 0.05)],
 }
 
@@ -65,14 +67,21 @@ def test_update_follows_the_hand_computed_sequence(rule):
 
 
 def _event_model(relax_events, shrink_events, eps_init, window, delta, emin, cap):
-    """Independent model of rule 3: a list of the generations each party was relaxed in."""
-    base, out = np.array(eps_init, np.float64), []
+    """Independent model of rule 3: per party, the list of generations whose relaxation is in force."""
+    base, eps, out = np.array(eps_init, np.float64), np.array(eps_init, np.float64), []
+    held = [[] for _ in base]
     for t, (relax, shrink) in enumerate(zip(relax_events, shrink_events)):
-        if shrink:
-            base = np.maximum(base * delta, emin)
-        live = np.array([sum(1 for s in range(max(0, t - window + 1), t + 1) if relax_events[s][j] and not shrink_events[s])
-                         for j in range(len(base))])
-        out.append(np.minimum(base / delta**live, cap))
+        for j in range(len(base)):
+            held[j] = [s for s in held[j] if t - s < window]  # lapsed: made W or more generations ago
+            if shrink:
+                if held[j]:
+                    held[j].pop()  # rule 1 takes back the newest relaxation in force
+                else:
+                    base[j] = max(base[j] * delta, emin[j])
+            elif relax[j] and eps[j] < cap[j]:
+                held[j].append(t)
+        eps = np.minimum(base / delta ** np.array([len(h) for h in held]), cap)
+        out.append(eps.copy())
     return np.array(out)
 
 
@@ -80,7 +89,8 @@ def _event_model(relax_events, shrink_events, eps_init, window, delta, emin, cap
 def test_expire_matches_an_event_list_model_past_the_ring(window):
     # 150 generations > the 64-slot ring: a wrong slot or age after the wrap shows here.
     rng = np.random.default_rng(window)
-    gens, delta, emin, cap = 150, 0.95, np.array([0.01, 0.02]), np.array([50.0, 50.0])
+    # Party 1 is relaxed through party 0's long stall: it reaches the cap at W = 64 only.
+    gens, delta, emin, cap = 150, 0.95, np.array([0.01, 0.02]), np.array([1.0, 1.0])
     shrink = rng.random(gens) < 0.3
     # Party k "fails" with probability 0.5, except a long stall of party 0 in the middle.
     hv_up = rng.random((gens, 2)) < 0.5
@@ -174,7 +184,7 @@ def test_the_initial_reference_is_the_initial_ideal_and_stays_fixed():
 
 
 def test_the_reference_and_the_rule_reach_the_step():
-    # Within 3 generations nothing expires at the default W = 5: W = 1 tells the rules apart.
+    # Within 3 generations nothing expires at the default W = 10: W = 1 tells the rules apart.
     runs = {name: evolve(Config(**BASE, **fields), problem=_problem()) for name, fields in
             {"default": {}, "ratchet": {"relaxation": "ratchet"}, "expire1": {"relax_window": 1},
              "ideal7": {"epsilon_init": 0.7}, "initial7": {"reference": "initial", "epsilon_init": 0.7}}.items()}
