@@ -33,7 +33,7 @@ FAMILY_DEFAULTS: Dict[str, Any] = {**PAPER_SETTINGS, "sigma": 0.02}
 # pymoo's convention needs a box for SBX and polynomial mutation; policies have none, so SBX
 # uses |θ| <= this unless param_clip (or the problem's own bounds) says otherwise.
 SBX_DEFAULT_BOX = 1.0
-# How a relaxed ε comes back (docs/method.md §3, D7; SPEC revision 3 §3, rule 3).
+# How a relaxed ε comes back (docs/method.md §3, D19; SPEC revision 3 §3, rule 3).
 RELAXATIONS = ("expire", "ceiling", "ratchet")
 # What a run written before ``Config.relaxation`` existed (SPEC revision 2) relaxed by.
 LEGACY_RELAXATION = "ratchet"
@@ -90,7 +90,7 @@ class Config:
             all M normalised objectives, then crowding: Alg. 2 line 20's crowded comparison),
             ``"level_sum"`` (``Σ_k L_k``, then crowding: revision 2's key, which earlier results
             used) or ``"crowding"`` (crowding alone). Other algorithms ignore it.
-        relaxation: how a relaxed ε comes back (docs/method.md §3, D7): ``"expire"`` (the
+        relaxation: how a relaxed ε comes back (docs/method.md §3, D19): ``"expire"`` (the
             ratchet, except that a relaxation no shrink has taken back is undone
             ``relax_window`` generations after it was made), ``"ceiling"``
             (a relaxation never raises ε above ε_init) or ``"ratchet"`` (revision 2: a relaxation

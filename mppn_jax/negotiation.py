@@ -7,10 +7,11 @@ constraints). Everything works on *normalised* objectives ``g`` (docs/method.md 
 Party k accepts x when ``g_i(x) >= ref_i - ε_k`` for all of its objectives i (additive form).
 
 The relaxation of rule 2 is temporary (SPEC revision 3, §3): two numeric knobs choose how it
-comes back (``Config.relaxation``, docs/method.md §3 and D7). ``relax_window`` W > 0 makes
-every relaxation step expire W generations after it was made (a ring of the last
-``RELAX_RING`` generations' relaxations is carried in the state); ``relax_cap`` bounds a relaxed
-ε (ε_max, or ε_init for a ceiling). W = 0 with the cap at ε_max is revision 2's rule, bit for bit.
+comes back (``Config.relaxation``, docs/method.md §3 and D19). With ``relax_window`` W > 0 a
+relaxation that no shrink has taken back lapses W generations after it was made (a ring of the
+last ``RELAX_RING`` generations' relaxations is carried in the state); ``relax_cap`` bounds a
+relaxed ε (ε_max, or ε_init for a ceiling). W = 0 with the cap at ε_max is revision 2's rule,
+bit for bit.
 """
 
 from __future__ import annotations

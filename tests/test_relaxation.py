@@ -1,4 +1,4 @@
-"""The relaxation rules and the fixed initial reference (SPEC revision 3 §2-§3; docs/method.md §3, D7-D8).
+"""The relaxation rules and the fixed initial reference (SPEC revision 3 §2-§3; docs/method.md §2-§3, D2, D19).
 
 ``negotiation.update`` against hand-computed ε sequences for every rule, against an independent
 event-list model of "each relaxation expires W generations after it was made" (ring wrap-around
@@ -217,3 +217,12 @@ def test_a_checkpoint_from_before_the_fields_resumes_as_the_ratchet(tmp_path):
     resumed = evolve(Config(**BASE, **old), problem=_problem(), resume=str(path))
     np.testing.assert_array_equal(resumed.population, full.population)
     np.testing.assert_array_equal(resumed.history["epsilon"], full.history["epsilon"])
+
+
+def test_the_benchmark_reads_its_variants(load_benchmark):
+    relaxation = load_benchmark("relaxation")
+    assert relaxation.variant_fields("ratchet") == {"relaxation": "ratchet"}
+    assert relaxation.variant_fields("expire:20/initial") == {"relaxation": "expire", "relax_window": 20,
+                                                              "reference": "initial"}
+    with pytest.raises(ConfigError, match=r"^config\.relaxation: got 'forever'"):
+        relaxation.main(["--variants", "forever", "--seeds", "0"])  # refused before any run
