@@ -314,6 +314,42 @@ def current_table(env_name: str):
     return _TABLES[env_name]
 
 
+# The paper's Table 2 (MPHV), per depth: its values sit on the γ = 0.99 ceilings for Envelope and
+# PD-MORL, while its MPPN-MORL row exceeds them at d = 5 and 6 (SPEC §7).
+PAPER_TABLE2_METHODS = ("MPPN-MORL", "PD-MORL", "Envelope")
+PAPER_TABLE2 = {5: (240.990, 219.150, 219.150), 6: (241.422, 213.200, 188.770), 7: (247.534, 250.960, 196.840)}
+
+
+def gamma_one_factor(cell) -> float:
+    """What a raw MP-FTN MPHV at the cell's γ becomes at γ = 1, for the same policies. A policy's
+    return is its leaf's fruit times γ^(d−1) (envs/ftn.py, one reward per episode) and the
+    reference is 0, so every objective of the front scales by 1/γ^(d−1), no dominance relation
+    changes, and each party's HV scales by that to the power of its objective count (3 for every
+    MP-FTN party), as MPHV does. A run at γ = 1 is a different draw: its table scales with γ too,
+    so it negotiates on the same g up to float32 rounding, which selection ties amplify."""
+    gamma = float(cell["config"]["env_options"].get("gamma", 0.99))
+    depth = int(cell["config"]["env_options"]["depth"])
+    sizes = {len(p) for p in cell["partition"]}
+    assert len(sizes) == 1, sizes
+    return (1.0 / gamma ** (depth - 1)) ** sizes.pop()
+
+
+def ftn_gamma_rows(cells, ftn_envs, methods, pick) -> list:
+    rows = []
+    for e in ftn_envs:
+        first = next(c for c in cells if c["env"] == e)
+        factor, depth = gamma_one_factor(first), int(first["config"]["env_options"]["depth"])
+        paper = [f"{v:.2f}" for v in PAPER_TABLE2.get(depth, (float("nan"),) * len(PAPER_TABLE2_METHODS))]
+        true = first["true_front_mphv"]
+        for gamma, k in (("0.99", 1.0), ("1", factor)):
+            cols = []
+            for a in methods:
+                v = np.asarray(pick(e, a, "mphv"), float) * k
+                cols.append("–" if v.size == 0 else f"{v.mean():.2f} ± {v.std():.2f}")
+            rows.append([e, gamma, f"{true * k:.2f}"] + cols + paper)
+    return rows
+
+
 def rescore(cell) -> None:
     """Score the cell's final population again under the env's current normalisation table.
 
@@ -519,6 +555,10 @@ def cmd_report(args) -> None:
                 f"archive {_ms(pick(e, a, 'archive_fraction'))})" for a in methods])
         md.append(_table("MP-FTN: MPHV as a fraction of the true front's (Table 2 style)", rows,
                          ["env", "true-front MPHV"] + methods))
+        ftn_methods = [a for a in methods if any(pick(e, a, "mphv") for e in ftn)]
+        md.append(_table("MP-FTN in raw units at γ = 0.99 and γ = 1, the paper's Table 2 beside (SPEC §7)",
+                         ftn_gamma_rows(cells, ftn, ftn_methods, pick),
+                         ["env", "γ", "true front"] + ftn_methods + [f"paper: {m}" for m in PAPER_TABLE2_METHODS]))
     md.append(_table("Adjusted Jain index over the parties' HVs of the front (Table 4 style)",
                      [[e] + [_ms(pick(e, a, "jain")) for a in methods] for e in envs_], ["env"] + methods))
     md.append(_table("FLOPs per run (Table 6 style; XLA cost analysis × generations)",
@@ -538,8 +578,8 @@ def cmd_report(args) -> None:
     print(text)
 
 
-DOC_SECTIONS = ("Per env and method", "MPHV of the front, consensus", "MP-FTN: MPHV as a fraction", "Adjusted Jain",
-                "Wilcoxon")
+DOC_SECTIONS = ("Per env and method", "MPHV of the front, consensus", "MP-FTN: MPHV as a fraction", "MP-FTN in raw units",
+                "Adjusted Jain", "Wilcoxon")
 
 
 def fill_doc(report: str, doc: str, figures_: list[str]) -> str:

@@ -149,3 +149,47 @@ def test_an_interrupted_cell_is_not_written(experiments, grid, tmp_path, monkeyp
     assert e.value.code == 143
     assert "mp_cargorobot mppn seed 0: SIGTERM after" in capsys.readouterr().err
     assert not os.path.exists(os.path.join(out, "cells")) or not os.listdir(os.path.join(out, "cells"))
+
+
+@pytest.mark.parametrize("depth,at_099,at_1", [(5, 219.155, 247.25), (6, 213.197, 247.89), (7, 264.299, 316.71)])
+def test_mp_ftn_at_gamma_one_is_the_gamma_099_mphv_rescaled(experiments, depth, at_099, at_1):
+    # SPEC §7's two sets of true-front ceilings, each computed on its own from the fruit table.
+    cell = {"config": {"env_options": {"depth": depth}}, "partition": [[0, 1, 2], [3, 4, 5]]}
+    assert at_099 * experiments.gamma_one_factor(cell) == pytest.approx(at_1, abs=0.01)
+    cell["config"]["env_options"]["gamma"] = 1.0
+    assert experiments.gamma_one_factor(cell) == 1.0
+
+
+def test_report_has_the_mp_ftn_gamma_table_with_the_paper_beside(experiments):
+    cells = [{"env": "mp_ftn5", "method": m, "seed": 0, "mphv": v, "true_front_mphv": 219.15,
+              "config": {"env_options": {"depth": 5}}, "partition": [[0, 1, 2], [3, 4, 5]]}
+             for m, v in (("mppn", 219.15), ("nsga2", 200.0))]
+    pick = lambda env, alg, k: [c.get(k) for c in cells if c["env"] == env and c["method"] == alg]  # noqa: E731
+    rows = experiments.ftn_gamma_rows(cells, ["mp_ftn5"], ["mppn", "nsga2"], pick)
+    assert rows[0][:5] == ["mp_ftn5", "0.99", "219.15", "219.15 ± 0.00", "200.00 ± 0.00"]
+    assert rows[1][:3] == ["mp_ftn5", "1", "247.24"] and rows[1][3] == "247.24 ± 0.00"  # 219.15 / 0.99^12
+    assert rows[0][5:] == rows[1][5:] == ["240.99", "219.15", "219.15"]  # the paper's MPPN-MORL, PD-MORL, Envelope
+
+
+def test_targets_score_each_cell_against_moocore(experiments, grid, load_benchmark):
+    """benchmarks/targets.py on the smoke grid: each party's HV share of the consensus, against
+    moocore's HV of the stored front objectives; the decay ratio from the stored history."""
+    import moocore
+
+    out, _ = grid
+    doc = load_benchmark("targets").main(["--out", out])
+    assert len(doc["cells"]) == 3 and {c["method"] for c in doc["cells"]} == {"mppn"}
+    for t in doc["cells"]:
+        cell = json.load(open(os.path.join(out, "cells", f"mp_cargorobot__mppn__s{t['seed']}.json")))
+        low, high = np.asarray(cell["low"], float), np.asarray(cell["high"], float)
+        g = (np.asarray(cell["front_objectives"], float).reshape(-1, len(low)) - low) / (high - low)
+        for k, party in enumerate(cell["partition"]):
+            def hv(rows):
+                pts = g[np.ix_(list(rows), party)]
+                pts = pts[np.all(pts > 0, axis=1)]
+                return moocore.hypervolume(-pts, ref=np.zeros(len(party))) if len(pts) else 0.0
+            front, cons = hv(range(len(g))), hv(cell["consensus_indices"])
+            assert t["consensus_share_per_party"][k] == pytest.approx(cons / front if front > 0 else 1.0, rel=1e-4, abs=1e-6)
+        h = np.asarray(cell["history"]["mphv"])
+        assert t["no_decay"] == bool(h[-1] >= 0.97 * h.max())
+    assert doc["mphv"]["rows"][0]["env"] == "mp_cargorobot" and doc["mphv"]["rows"][0]["nsga2"] is None
