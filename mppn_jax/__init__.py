@@ -5,6 +5,13 @@ this project implements it, with every decision the paper leaves open, is docs/m
 Entry point: ``evolve(Config(...))``.
 """
 
+import sys as _sys
+
+if _sys.argv[:1] == ["-m"]:  # ``python -m mppn_jax``, while the package loads (not the Python API)
+    from mppn_jax import signals as _signals
+
+    _signals.exit_during_import()
+
 from mppn_jax import devices as _devices
 
 _devices.configure()  # before anything starts JAX: one CPU device per core (mppn_jax/devices.py)

@@ -251,11 +251,18 @@ def main(argv=None) -> int:
         return report.main(args)
     if args.out is None and args.resume is None:
         parser.error("the following arguments are required: --out (unless --resume)")
+    out = args.out if args.out is not None else os.path.dirname(os.path.abspath(args.resume))
+    from mppn_jax.signals import ExitOnSignal
+
+    with ExitOnSignal(out):  # a signal outside the generation loop: one line, exit 128 + signal
+        return _run(args, out)
+
+
+def _run(args, out: str) -> int:
     from mppn_jax import distributed
     from mppn_jax.config import ConfigError
     from mppn_jax.evolve import evolve
 
-    out = args.out if args.out is not None else os.path.dirname(os.path.abspath(args.resume))
     try:
         for flag, value in (("--heartbeat-timeout", args.heartbeat_timeout), ("--init-timeout", args.init_timeout)):
             if value < 1:
@@ -292,9 +299,6 @@ def main(argv=None) -> int:
         # waiting for this process, which jax's shutdown would hold at a barrier.
         traceback.print_exc()
         distributed.exit_now(1)
-    except KeyboardInterrupt:  # before the loop's handler is installed (import, compile)
-        print("interrupted before the first generation; nothing written", file=sys.stderr)
-        return 130
     f = result.final
     if f.get("interrupted"):
         ckpt = os.path.join(out, "checkpoint.npz")
@@ -308,4 +312,7 @@ def main(argv=None) -> int:
     print(summary(result))
     print(f"wrote {out}/results.json, history.csv, front.npz, checkpoint.npz, fronts.png, history.png, report.html"
           + (", tensorboard/" if result.config.tensorboard else ""))
+    if f.get("signal"):  # it came while the results were written: they are complete
+        print(f"{f['signal']} came while the results were written; they are complete", file=sys.stderr)
+        return 128 + int(getattr(signal, f["signal"]))
     return 0

@@ -39,7 +39,8 @@ from mppn_jax.knobs import resolve
 from mppn_jax.problems import Problem
 from mppn_jax.result import Result, build_result
 from mppn_jax.runlog import RunLog
-from mppn_jax.runfiles import StopOnSignal, check_out_dir, check_resume, versions
+from mppn_jax.runfiles import check_out_dir, check_resume, versions
+from mppn_jax.signals import StopOnSignal
 
 # Wall time a chunk of generations aims at: the progress bar's refresh, and the longest a
 # signal waits for the loop to stop.
@@ -182,6 +183,10 @@ def _run(config, problem, static, knobs, eps_init, resume, out_dir, cache) -> Re
         result.final["signal"] = signal.Signals(signum).name if interrupted else None
         if out_dir and writer:
             result.save(out_dir)
+        if not interrupted and stop.signum is not None:
+            # It came after the last generation, while the results were written: they are
+            # complete (the files say so); the command line still exits 128 + signal.
+            result.final["signal"] = signal.Signals(stop.signum).name
     return result
 
 

@@ -1,6 +1,6 @@
 """The files around a run: which fields a resume may change, the versions a run's files
-record, the checks on a checkpoint and an output folder made before anything compiles, and
-the signal handling that lets an interrupted run write its files.
+record, and the checks on a checkpoint and an output folder made before anything compiles
+(signals: ``mppn_jax/signals.py``).
 """
 
 from __future__ import annotations
@@ -8,10 +8,7 @@ from __future__ import annotations
 import importlib.metadata
 import os
 import platform
-import signal
-import sys
 import tempfile
-import threading
 from typing import Any, Dict, Optional
 
 import jax
@@ -135,30 +132,3 @@ def check_out_dir(out_dir: str, resume: Optional[str] = None, overwrite: bool = 
     )
 
 
-class StopOnSignal:
-    """SIGINT / SIGTERM set ``signum`` for the loop to stop at the next chunk boundary (a
-    generation boundary; a chunk of generations lasts about half a second); the handlers then fall back to the OS default, so a second signal ends the process at once
-    (even inside a long XLA call). Installed only in the main thread."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self):
-        self.signum = None
-        self._previous = {}
-
-    def _handle(self, signum, frame):
-        self.signum = signum
-        for s in self.SIGNALS:
-            signal.signal(s, signal.SIG_DFL)
-        print(f"\n{signal.Signals(signum).name}: stopping at the next chunk boundary (at most ~0.5 s of generations) "
-              "and writing the results (send it again to abort at once)", file=sys.stderr, flush=True)
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
-        return self
-
-    def __exit__(self, *exc):
-        for s, h in self._previous.items():
-            signal.signal(s, h)
-        return False

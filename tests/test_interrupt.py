@@ -90,8 +90,10 @@ def test_a_second_signal_aborts_at_once(tmp_path):
         line = proc.stderr.readline()
         assert line or proc.poll() is None, "exited before the first signal was reported"
     proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=120)
-    assert proc.returncode == -signal.SIGINT  # ended by the signal itself, not by a clean exit
+    _, err = proc.communicate(timeout=120)
+    # Ended at once with one line (mppn_jax/signals.py), not by a clean exit after the results.
+    assert proc.returncode == 128 + signal.SIGINT
+    assert "SIGINT: aborting at once; the last checkpoint stands" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("env_args,generations", [
