@@ -110,9 +110,25 @@ def read_header(path: str) -> Dict[str, Any]:
     """
     what = f"resume: {path}"
     if not os.path.exists(path):
+        if os.path.islink(path):
+            raise CheckpointError(f"{what}: a symbolic link to nothing ({os.readlink(path)}); "
+                                  "allowed: a checkpoint.npz written by a run")
         raise CheckpointError(f"{what}: no such file; allowed: a checkpoint.npz written by a run")
     if os.path.isdir(path):
         raise CheckpointError(f"{what}: is a folder; allowed: a checkpoint.npz (e.g. {os.path.join(path, 'checkpoint.npz')})")
+    # An npz is a zip archive: anything else is named for what it looks like, before numpy reads
+    # it (numpy takes a text file for a pickle and says so in a long, cut-off sentence).
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except OSError as e:
+        raise CheckpointError(f"{what}: cannot be read ({e.strerror or e}); allowed: a checkpoint.npz written by a run") from None
+    if not head.startswith(b"PK"):
+        kind = ("an empty file" if not head else
+                "a JSON file (results.json?)" if head.lstrip()[:1] in (b"{", b"[") else
+                "a text file" if all(32 <= b < 127 or b in b"\t\r\n" for b in head) else "not an npz archive")
+        raise CheckpointError(f"{what}: {kind}, not a checkpoint; allowed: a checkpoint.npz written by a run "
+                              f"(e.g. {os.path.join(os.path.dirname(path) or '.', 'checkpoint.npz')})")
     try:
         with np.load(path, allow_pickle=False) as data:
             files = set(data.files)

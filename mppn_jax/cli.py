@@ -29,14 +29,36 @@ DEMO = {"env": "mp_cargorobot", "population_size": 64, "generations": 300}
 
 
 def _parse_option(text: str):
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"--env-option: got {text!r}; expected KEY=VALUE")
+    """``KEY=VALUE`` -> ``(key, value)``. A missing ``=`` is a ``ConfigError`` (one line), raised
+    when the config is built, not argparse's usage text."""
+    from mppn_jax.config import ConfigError
+
+    if "=" not in text or not text.split("=", 1)[0]:
+        raise ConfigError(f"--env-option: got {text!r}; allowed: KEY=VALUE (e.g. depth=5)")
     key, value = text.split("=", 1)
     try:
         parsed = json.loads(value)
     except json.JSONDecodeError:
         parsed = value
     return key, parsed
+
+
+class _Version(argparse.Action):
+    """``--version``: one line, then exit 0 (jax starts to count its devices)."""
+
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import jax
+        import mujoco
+
+        from mppn_jax import __version__
+
+        devices = jax.devices()
+        print(f"mppn-jax {__version__}, jax {jax.__version__}, mujoco {mujoco.__version__}, "
+              f"{len(devices)} {devices[0].platform} device{'s' if len(devices) != 1 else ''}")
+        parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     names = sorted(envs.registered_names()) + sorted(TEST_PROBLEMS)
     parser = argparse.ArgumentParser(prog="python -m mppn_jax", description="MPPN-MORL in JAX.")
+    parser.add_argument("--version", action=_Version, help="print the package, jax and mujoco versions and the device count")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser(
         "run",
@@ -57,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--env", help=f"env or test problem: {', '.join(names)}")
     run.add_argument(
-        "--env-option", action="append", default=[], type=_parse_option, metavar="KEY=VALUE",
+        "--env-option", action="append", default=[], metavar="KEY=VALUE",
         help="env option, repeatable (VALUE parsed as JSON when it can be), e.g. depth=5 gamma=0.99",
     )
     run.add_argument(
@@ -166,7 +189,7 @@ def config_from_args(args):
     }
     fields.update({k: v for k, v in flags.items() if v is not None})
     if args.env_option:
-        fields["env_options"] = {**fields.get("env_options", {}), **dict(args.env_option)}
+        fields["env_options"] = {**fields.get("env_options", {}), **dict(_parse_option(o) for o in args.env_option)}
     if args.epsilon_init is not None:
         fields["epsilon_init"] = args.epsilon_init[0] if len(args.epsilon_init) == 1 else tuple(args.epsilon_init)
     if args.constraint_thresholds is not None:

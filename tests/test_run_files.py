@@ -91,15 +91,31 @@ def _bad_checkpoint(kind, tmp_path, finished_run):
         path.write_bytes(good[:1000])
         return path, "not a readable checkpoint"
     if kind == "garbage":
-        path.write_bytes(np.random.default_rng(0).bytes(5000))
+        path.write_bytes(b"PK" + np.random.default_rng(0).bytes(5000))  # zip magic, then noise
         return path, "not a readable checkpoint"
+    if kind == "binary":
+        path.write_bytes(bytes([0, 1]) + np.random.default_rng(0).bytes(5000))
+        return path, "not an npz archive, not a checkpoint"
+    if kind == "text":
+        path.write_text("hello\n")
+        return path, "a text file, not a checkpoint"
+    if kind == "json":  # the results.json next to it, the likeliest mistake
+        (path := tmp_path / "results.json").write_text((finished_run / "results.json").read_text())
+        return path, "a JSON file (results.json?), not a checkpoint"
+    if kind == "empty":
+        path.write_bytes(b"")
+        return path, "an empty file, not a checkpoint"
+    if kind == "dangling":
+        path.symlink_to(tmp_path / "gone.npz")
+        return path, "a symbolic link to nothing"
     if kind == "not_ours":
         np.savez(path, weights=np.zeros(3))
         return path, "not an mppn-jax checkpoint"
     raise ValueError(kind)
 
 
-@pytest.mark.parametrize("kind", ["missing", "folder", "truncated", "garbage", "not_ours"])
+@pytest.mark.parametrize("kind", ["missing", "folder", "truncated", "garbage", "binary", "text", "json", "empty",
+                                  "dangling", "not_ours"])
 def test_bad_checkpoint_is_one_line(tmp_path, capsys, no_compile, finished_run, kind):
     path, fragment = _bad_checkpoint(kind, tmp_path, finished_run)
     code, err = _run(["run", "--resume", str(path), "--generations", "9", "--out", str(tmp_path / "o")], capsys)
@@ -232,3 +248,25 @@ def test_final_holds_plain_json_types():
 
     plain(r.final, "final")
     json.dumps(r.final, allow_nan=True)  # no default= needed
+
+
+@pytest.mark.parametrize("option", ["depth", "=5", ""])
+def test_an_env_option_without_key_and_value_is_one_line(tmp_path, capsys, no_compile, option):
+    code, err = _run(["run", "--env", "mp_ftn", "--env-option", option, "--out", str(tmp_path / "o")], capsys)
+    _assert_one_line(code, err, f"--env-option: got {option!r}; allowed: KEY=VALUE (e.g. depth=5)")
+
+
+def test_version_prints_one_line_of_versions_and_devices(capsys):
+    import jax
+    import mujoco
+
+    from mppn_jax import __version__
+    from mppn_jax.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    out = capsys.readouterr().out.strip()
+    assert e.value.code == 0 and "\n" not in out
+    n = len(jax.devices())
+    assert out == (f"mppn-jax {__version__}, jax {jax.__version__}, mujoco {mujoco.__version__}, "
+                   f"{n} cpu device{'s' if n != 1 else ''}")
