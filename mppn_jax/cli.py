@@ -236,6 +236,18 @@ def read_config_file(path: str) -> dict:
     return fields
 
 
+def decay_line(final) -> list:
+    """One line when the front ended below ``DECAY_RATIO`` × its peak, so a decaying run shows
+    without reading the curves (none otherwise)."""
+    from mppn_jax.result import DECAY_RATIO
+
+    ratio = final.get("mphv_final_over_peak")
+    if ratio is None or ratio >= DECAY_RATIO:
+        return []
+    return [f"decayed: the front's MPHV peaked at {final['mphv_peak']:.6g} in generation "
+            f"{final['mphv_peak_generation']} and ended at {ratio:.2f} x that (history.png marks the peak)"]
+
+
 def summary(result) -> str:
     f = result.final
     c = result.config
@@ -253,6 +265,7 @@ def summary(result) -> str:
             f"true-front MPHV {f['true_front']['mphv']:.6g}: front reaches {f['mphv_fraction_of_true']:.3f}, "
             f"archive {f['archive_mphv_fraction_of_true']:.3f}"
         )
+    lines += decay_line(f)
     t = result.timing
     lines.append(f"compile {t['compile_s']:.1f} s  run {t['run_s']:.1f} s  ({(t['gens_per_s'] or 0):.2f} gen/s)")
     if result.flops["per_generation"] is not None:

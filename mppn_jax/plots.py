@@ -64,6 +64,11 @@ def plot_history(result, path: str) -> None:
     axes[0].plot(gens, h["mphv"], c="tab:red", label="front")
     if "consensus_mphv" in h:
         axes[0].plot(gens, h["consensus_mphv"], c="k", ls="--", label="consensus")
+    peak = result.final.get("mphv_peak_generation")
+    if peak is not None:  # where the front peaked: a decaying run shows at a glance
+        axes[0].axvline(peak, c="tab:red", lw=0.8, ls=":")
+        axes[0].annotate(f"peak {result.final['mphv_peak']:.3g} (gen {peak})", (peak, result.final["mphv_peak"]),
+                         textcoords="offset points", xytext=(4, -12), fontsize=7, color="tab:red")
     axes[0].set_title("MPHV")
     axes[0].legend(fontsize=8)
     eps = np.atleast_2d(h["epsilon"])

@@ -27,6 +27,7 @@ from typing import List, Optional, Tuple
 import numpy as np
 
 from mppn_jax.checkpoint import atomic_write_bytes
+from mppn_jax.result import DECAY_RATIO
 
 MAX_PAIRS = 6  # per party: all pairs of up to 4 objectives; beyond, consecutive pairs
 COLORS = {"archive": "#9fb7d0", "front": "#d62728", "consensus": "#000000"}
@@ -241,6 +242,10 @@ def render(run, run_dir: str, results: Optional[dict] = None) -> str:
     for key, label in (("mphv", "MPHV"), ("consensus_mphv", "consensus MPHV")):
         if isinstance(final.get(key), (int, float)):
             meta += f" · {label} {final[key]:.4g}"
+    if isinstance(final.get("mphv_peak"), (int, float)):
+        meta += f" · MPHV peak {final['mphv_peak']:.4g} in generation {final['mphv_peak_generation']}"
+        if isinstance(final.get("mphv_final_over_peak"), (int, float)) and final["mphv_final_over_peak"] < DECAY_RATIO:
+            meta += f" (decayed: final {final['mphv_final_over_peak']:.2f} × the peak)"
     if final.get("epsilon") is not None:
         meta += " · final ε " + ", ".join(f"{e:.3g}" for e in np.ravel(final["epsilon"]))
     if final.get("interrupted"):

@@ -165,6 +165,23 @@ def true_front_metrics(problem: Problem, weights: np.ndarray) -> Optional[Dict[s
     return {"mphv": float(mphv), "hv": np.asarray(hv).tolist(), "mpsp": float(pm["mpsp"])}
 
 
+# The front's final MPHV below this fraction of its peak over the run: the summary says so.
+DECAY_RATIO = 0.97
+
+
+def mphv_peak(mphv) -> Dict[str, Any]:
+    """Where the front's MPHV peaked over the run (``history.mphv``): ``mphv_peak``,
+    ``mphv_peak_generation`` (1-based) and ``mphv_final_over_peak``; ``None`` values without a
+    history (or a peak of 0)."""
+    h = None if mphv is None else np.asarray(mphv, np.float64)
+    if h is None or h.size == 0 or not np.isfinite(h).any():
+        return {"mphv_peak": None, "mphv_peak_generation": None, "mphv_final_over_peak": None}
+    g = int(np.nanargmax(h))
+    peak = float(h[g])
+    return {"mphv_peak": peak, "mphv_peak_generation": g + 1,
+            "mphv_final_over_peak": float(h[-1] / peak) if peak > 0 else None}
+
+
 def build_result(config: Config, problem: Problem, static, knobs, front_fn, state, history: Dict[str, np.ndarray],
                  timing: Dict[str, Any], step_flops: Optional[float]) -> Result:
     """The ``Result`` of the state a run ended with.
@@ -192,6 +209,7 @@ def build_result(config: Config, problem: Problem, static, knobs, front_fn, stat
     )
     final["epsilon_used"] = np.asarray(hist["epsilon_used"][-1]).tolist() if "epsilon_used" in hist else final["epsilon"]
     final["generations"] = int(st.generation)
+    final.update(mphv_peak(hist.get("mphv")))
     # Member-episodes run: the initial population (twice with obs_norm: a calibration rollout
     # first), then N offspring per generation; env steps = episodes x T.
     episodes = (int(st.generation) + (2 if static.obs_norm else 1)) * config.population_size * config.episodes_per_member

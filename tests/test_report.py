@@ -313,3 +313,26 @@ def test_cli_report_rewrites_the_page(page, tmp_path, capsys):
     assert cli.main(["report", "--run", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: run:") and "\n" not in err
+
+
+def test_the_mphv_peak_is_found_and_a_decay_is_one_summary_line():
+    from mppn_jax.cli import decay_line
+    from mppn_jax.result import mphv_peak
+
+    assert mphv_peak([0.2, 0.74, 0.6, 0.5]) == {"mphv_peak": 0.74, "mphv_peak_generation": 2,
+                                                 "mphv_final_over_peak": 0.5 / 0.74}
+    assert mphv_peak([0.1, 0.2, 0.2]) == {"mphv_peak": 0.2, "mphv_peak_generation": 2, "mphv_final_over_peak": 1.0}
+    assert mphv_peak([np.nan, 0.3, 0.294])["mphv_peak_generation"] == 2
+    assert mphv_peak([])["mphv_peak"] is None and mphv_peak(None)["mphv_peak"] is None
+    assert decay_line(mphv_peak([0.5, 0.74, 0.5])) == [
+        "decayed: the front's MPHV peaked at 0.74 in generation 2 and ended at 0.68 x that (history.png marks the peak)"]
+    assert decay_line(mphv_peak([0.5, 0.74, 0.72])) == []  # 0.973 of the peak: not a decay
+    assert decay_line({}) == []
+
+
+def test_the_page_names_the_peak_generation(page):
+    h = np.asarray(page["doc"]["history"]["mphv"]) if "history" in page["doc"] else None
+    final = page["doc"]["final"]
+    if h is not None:
+        assert final["mphv_peak_generation"] == int(np.argmax(h)) + 1
+    assert f"MPHV peak {final['mphv_peak']:.4g} in generation {final['mphv_peak_generation']}" in page["text"]
