@@ -9,6 +9,7 @@ weighted sums recomputed here in numpy. Horizons of 5-20 steps.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import warnings
@@ -300,12 +301,23 @@ def test_rgb_array_frames_show_the_model_moving(tmp_path):
 
 
 def test_example_script_runs():
-    """docs/examples/mo_gymnasium_search.py, tiny: three weight vectors, finite objectives by name."""
+    """docs/examples/mo_gymnasium_search.py, run as its docstring documents it, shows what it says."""
     import runpy
 
     main = runpy.run_path(os.path.join(os.path.dirname(__file__), "..", "docs", "examples", "mo_gymnasium_search.py"))["main"]
-    results = main(["--env", "mppn/MPSwimmer-v0", "--horizon", "8", "--iterations", "2"])
+    # The command its docstring documents, as documented; then what the docstring says it shows.
+    doc = main.__globals__["__doc__"]
+    argv = re.search(r"python docs/examples/mo_gymnasium_search.py (.*)", doc).group(1).split()
+    results = main(argv)
     assert [r["party_weights"] for r in results] == [(1.0, 0.0), (0.5, 0.5), (0.0, 1.0)]
+    env = envs.make("mp_halfcheetah")
+    assert argv[:2] == ["--env", "mppn/MPHalfCheetah-v0"]
     for r in results:
-        assert list(r["objectives"]) == list(envs.make("mp_swimmer").objective_names)
+        assert list(r["objectives"]) == list(env.objective_names)
         assert np.isfinite(list(r["objectives"].values())).all() and np.isfinite(r["scalar_return"])
+    run, still = results[0]["objectives"], results[2]["objectives"]
+    assert run != still  # different weights, different policies
+    # Each party's favoured objectives are higher under its own weights (as the docstring says:
+    # a running policy for efficiency, a still one for safety).
+    assert run["forward_speed"] > 1.0 > still["forward_speed"]
+    assert still["energy"] > run["energy"]

@@ -6,7 +6,13 @@ vector reward), with one fixed reset seed (common random numbers). What it print
 vector return divided by the episode's length: the engine's objectives for that policy and
 reset (docs/gym.md, "Reward terms"). A sketch of the interface, not a competitive MORL method.
 
-    python docs/examples/mo_gymnasium_search.py --env mppn/MPSwimmer-v0 --horizon 200 --iterations 30
+    python docs/examples/mo_gymnasium_search.py --env mppn/MPHalfCheetah-v0 --horizon 200 --iterations 30
+
+What it shows there (seeds 0-2, about 20 s): the efficiency weights (1, 0) give a running policy
+(forward speed 2.0-2.3 m/s at energy about -0.6), the safety weights (0, 1) one that stands
+nearly still at energy about 0; the even mix (0.5, 0.5) ends where (0, 1) does. On
+MP-Swimmer a still swimmer often scores best for every weight (it drifts forward, and
+swimming costs the efficiency party lateral speed), so the three lines can be equal there.
 """
 
 from __future__ import annotations
@@ -32,23 +38,34 @@ def episode(env, params, seed):
             return scalar, vector / n
 
 
-def hill_climb(env, iterations, seed, sigma=0.1):
-    """The best ``(W, b)`` found by ``iterations`` Gaussian perturbations, and its score and means."""
+def hill_climb(env, iterations, seed, sigma=0.5):
+    """The best ``(W, b)`` found by ``iterations`` Gaussian perturbations, and its score and means.
+
+    The step adapts as in a (1+1)-ES's 1/5 success rule (×1.5 on a success, ×0.9 otherwise):
+    from the zero policy a fixed small step can fail every try (a still swimmer drifts forward
+    at no energy cost, which small perturbations rarely beat), and then every weight vector
+    would print the same policy."""
     rng = np.random.default_rng(seed)
     n_act, n_obs = env.action_space.shape[0], env.observation_space.shape[0]
     best = (np.zeros((n_act, n_obs)), np.zeros(n_act))
     best_score, best_means = episode(env, best, seed)
     for _ in range(iterations):
-        cand = tuple(p + sigma * rng.standard_normal(p.shape) for p in best)
-        score, means = episode(env, cand, seed)
+        step = tuple(sigma * rng.standard_normal(p.shape) for p in best)
+        # Mirrored sampling: the step and its opposite, the better of the two.
+        tried = [(episode(env, c, seed), c) for c in (tuple(p + d for p, d in zip(best, step)),
+                                                      tuple(p - d for p, d in zip(best, step)))]
+        (score, means), cand = max(tried, key=lambda t: t[0][0])
         if score > best_score:
             best, best_score, best_means = cand, score, means
+            sigma *= 1.5
+        else:
+            sigma *= 0.9
     return best, best_score, best_means
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="mppn/MPSwimmer-v0", help="a registered mppn/... id")
+    parser.add_argument("--env", default="mppn/MPHalfCheetah-v0", help="a registered mppn/... id")
     parser.add_argument("--horizon", type=int, default=200, help="steps per episode (truncation)")
     parser.add_argument("--iterations", type=int, default=30, help="hill-climbing steps per weight vector")
     parser.add_argument("--seed", type=int, default=0)
