@@ -4,7 +4,7 @@ final ≥ 0.97 × best), the consensus' size and MPHV and the final ε, per key 
 
     python benchmarks/fill_keys.py                                   # the demo (MP-CargoRobot, N 64, G 300)
     python benchmarks/fill_keys.py --seeds 0 1 2 --fills rank level_sum
-    python benchmarks/fill_keys.py --out benchmarks/results/fill_keys_demo.json
+    python benchmarks/fill_keys.py --relaxation ratchet --out benchmarks/results/fill_keys_demo.json
     python benchmarks/fill_keys.py --config run.json                 # any Config fields (JSON) instead of the demo
 
 A short budget for choosing between keys, not the paper-budget grid (``experiments.py``).
@@ -29,7 +29,7 @@ from mppn_jax.runfiles import versions  # noqa: E402
 
 
 def one(fields: dict, fill: str, seed: int) -> dict:
-    r = evolve(Config(**{**fields, "seed": seed, "fill": fill, "progress": False}))
+    r = evolve(Config(**{**fields, "seed": seed, "fill": fill, "progress": False}))  # fields may set relaxation
     h = np.asarray(r.history["mphv"], np.float64)
     return {"fill": fill, "seed": seed, "final_mphv": float(h[-1]), "best_mphv": float(h.max()),
             "best_generation": int(h.argmax()) + 1, "final_over_best": float(h[-1] / h.max()),
@@ -43,12 +43,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--fills", nargs="+", choices=algorithms.FILLS, default=list(algorithms.FILLS))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--config", help="a JSON file of Config fields (default: the demo's)")
+    ap.add_argument("--relaxation", help="Config.relaxation (default: the config's; docs/results.md §7 ran ratchet)")
     ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args(argv)
     fields = dict(DEMO)
     if args.config:
         with open(args.config) as fh:
             fields = json.load(fh)
+    if args.relaxation:
+        fields["relaxation"] = args.relaxation
     cells = [one(fields, fill, seed) for fill in args.fills for seed in args.seeds]
     summary = {}
     for fill in args.fills:
