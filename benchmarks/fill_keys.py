@@ -28,14 +28,30 @@ from mppn_jax.cli import DEMO  # noqa: E402
 from mppn_jax.runfiles import versions  # noqa: E402
 
 
+def run_record(r) -> dict:
+    """What both short-budget benchmarks (this one, relaxation.py) report of a run: the front's
+    final and best MPHV over the run (``final``'s peak fields), sizes, the consensus, the final ε."""
+    f = r.final
+    return {"final_mphv": float(r.history["mphv"][-1]), "best_mphv": f["mphv_peak"],
+            "best_generation": f["mphv_peak_generation"], "final_over_best": f["mphv_final_over_peak"],
+            "front_size": int(f["front_size"]), "consensus_size": int(len(r.consensus_indices)),
+            "consensus_mphv": float(f["consensus_mphv"]),
+            "final_epsilon": [float(x) for x in np.asarray(r.history["epsilon"])[-1]]}
+
+
+def emit(doc: dict, out) -> dict:
+    """Print ``doc`` as JSON and, with ``out``, write it there too."""
+    text = json.dumps(doc, indent=1)
+    print(text)
+    if out:
+        with open(out, "w") as fh:
+            fh.write(text + "\n")
+    return doc
+
+
 def one(fields: dict, fill: str, seed: int) -> dict:
     r = evolve(Config(**{**fields, "seed": seed, "fill": fill, "progress": False}))  # fields may set relaxation
-    h = np.asarray(r.history["mphv"], np.float64)
-    return {"fill": fill, "seed": seed, "final_mphv": float(h[-1]), "best_mphv": float(h.max()),
-            "best_generation": int(h.argmax()) + 1, "final_over_best": float(h[-1] / h.max()),
-            "front_size": int(r.final["front_size"]), "consensus_size": int(len(r.consensus_indices)),
-            "consensus_mphv": float(r.final["consensus_mphv"]),
-            "final_epsilon": [float(x) for x in np.asarray(r.history["epsilon"])[-1]]}
+    return {"fill": fill, "seed": seed, **run_record(r)}
 
 
 def main(argv=None) -> dict:
@@ -60,14 +76,8 @@ def main(argv=None) -> dict:
         summary[fill] = {"final_mphv_mean": statistics.mean(final),
                          "final_mphv_std": statistics.pstdev(final),
                          "min_final_over_best": min(c["final_over_best"] for c in mine)}
-    doc = {"config": dict(fields), "seeds": args.seeds, "summary": summary, "cells": cells,
-           "versions": versions()}
-    text = json.dumps(doc, indent=1)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text + "\n")
-    return doc
+    return emit({"config": dict(fields), "seeds": args.seeds, "summary": summary, "cells": cells,
+                 "versions": versions()}, args.out)
 
 
 if __name__ == "__main__":

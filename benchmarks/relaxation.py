@@ -30,6 +30,9 @@ from mppn_jax import Config, evolve  # noqa: E402
 from mppn_jax.cli import DEMO  # noqa: E402
 from mppn_jax.runfiles import versions  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from fill_keys import emit, run_record  # noqa: E402
+
 DEFAULT_VARIANTS = ("ratchet", "ceiling", "expire:5", "expire:10", "expire:20", "expire:10/initial", "ratchet/initial")
 
 
@@ -49,18 +52,13 @@ def one(fields: dict, variant: str, seed: int) -> dict:
     cfg = Config(**{**fields, **variant_fields(variant), "seed": seed, "progress": False})
     r = evolve(cfg)
     h = r.history
-    mphv = np.asarray(h["mphv"], np.float64)
     eps = np.asarray(h["epsilon"], np.float64)  # (G, K)
     eps_max = np.broadcast_to(np.asarray(cfg.epsilon_max, np.float64), eps.shape[1:])
     hv_front = np.asarray(r.final["hv"], np.float64)
     hv_cons = np.asarray(r.final["consensus_hv"], np.float64)
     ratio = np.where(hv_front > 0, hv_cons / np.where(hv_front > 0, hv_front, 1), 1.0)
-    return {"variant": variant, "seed": seed, "final_mphv": float(mphv[-1]), "best_mphv": float(mphv.max()),
-            "final_over_best": float(mphv[-1] / mphv.max()),
-            "front_size": int(r.final["front_size"]), "consensus_size": int(len(r.consensus_indices)),
-            "consensus_mphv": float(r.final["consensus_mphv"]),
-            "consensus_over_front_hv": ratio.tolist(),
-            "final_epsilon": eps[-1].tolist(), "max_epsilon": eps.max(axis=0).tolist(),
+    return {"variant": variant, "seed": seed, **run_record(r), "consensus_over_front_hv": ratio.tolist(),
+            "max_epsilon": eps.max(axis=0).tolist(),
             "share_at_epsilon_max": float(np.mean(np.any(eps >= eps_max - 1e-6, axis=1))),
             "mean_joint_size": float(np.mean(np.asarray(h["joint_size"], np.float64)))}
 
@@ -108,13 +106,8 @@ def main(argv=None) -> dict:
             "min_consensus_over_front_hv": min(min(c["consensus_over_front_hv"]) for c in mine),
             "mean_share_at_epsilon_max": statistics.mean(c["share_at_epsilon_max"] for c in mine),
         }
-    doc = {"config": dict(fields), "seeds": args.seeds, "summary": summary, "cells": cells, "versions": versions()}
-    text = json.dumps(doc, indent=1)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text + "\n")
-    return doc
+    return emit({"config": dict(fields), "seeds": args.seeds, "summary": summary, "cells": cells,
+                 "versions": versions()}, args.out)
 
 
 if __name__ == "__main__":
