@@ -132,11 +132,12 @@ def make(name: str, **options) -> Env:
     return _REGISTRY[name](**options)
 
 
-# Registration happens on import of each env module.
-from envs import ftn as _ftn  # noqa: E402,F401
-from envs import cargorobot as _cargorobot  # noqa: E402,F401
-
-# MP-MuJoCo envs: registered lazily so importing envs does not import mujoco/mjx.
+# Every built-in env: its name and the module whose ``make(**options)`` builds it. Registered
+# lazily, all alike: ``import envs`` imports none of them (nor mujoco, nor mjx).
+_BUILTIN = {
+    "mp_ftn": "envs.ftn",
+    "mp_cargorobot": "envs.cargorobot",
+}
 _MUJOCO = {
     "mp_halfcheetah": "envs.halfcheetah",
     "mp_hopper": "envs.hopper",
@@ -146,7 +147,7 @@ _MUJOCO = {
     "mp_humanoid": "envs.humanoid",
 }
 MUJOCO_ENVS = tuple(_MUJOCO)
-for _name, _module in _MUJOCO.items():
+for _name, _module in {**_BUILTIN, **_MUJOCO}.items():
     register(_name, _Lazy(_module))
 
 __all__ = ["Env", "ObjectiveSpec", "State", "check_options", "make", "options_of", "recorded_options", "register",

@@ -13,34 +13,25 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 from typing import Any, Dict, Optional, Tuple
 
 import jax
 import numpy as np
 from flax import struct
 
+from envs.errors import ConfigError, UnknownEnvOption
+
 
 def option_error(message: str, unknown_key: bool = False) -> Exception:
-    """The error of a bad env option: a ``mppn_jax.config.ConfigError`` whose one-line
+    """The error of a bad env option: a ``ConfigError`` (``envs.errors``) whose one-line
     ``message`` names the field and its allowed values. ``unknown_key``: one that is also a
-    ``TypeError``, what Python raises for an unexpected keyword argument. (Imported here, not at
-    the top: ``envs`` must stay importable while ``mppn_jax`` imports, whichever comes first.)"""
-    from mppn_jax.config import ConfigError
-
-    return _unknown_option_error()(message) if unknown_key else ConfigError(message)
+    ``TypeError``, what Python raises for an unexpected keyword argument."""
+    return UnknownEnvOption(message) if unknown_key else ConfigError(message)
 
 
 def bad_option(option: str, value: Any, allowed: str) -> Exception:
     """``config.env_options.<option>: got <value>; allowed: <allowed>`` as a ``ConfigError``."""
     return option_error(f"config.env_options.{option}: got {value!r}; allowed: {allowed}")
-
-
-@functools.lru_cache(maxsize=None)
-def _unknown_option_error() -> type:
-    from mppn_jax.config import ConfigError
-
-    return type("UnknownEnvOption", (ConfigError, TypeError), {"__module__": __name__})
 
 
 @struct.dataclass

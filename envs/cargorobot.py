@@ -203,11 +203,6 @@ class CargoRobotEnv(Env):
         )
 
 
-def make_cargorobot() -> CargoRobotEnv:
-    """Registry factory for ``"mp_cargorobot"`` (no options)."""
+def make() -> CargoRobotEnv:
+    """The env of ``envs.make("mp_cargorobot", ...)`` (no options)."""
     return CargoRobotEnv()
-
-
-import envs as _envs  # noqa: E402  (envs/__init__.py imports this module after defining register)
-
-_envs.register("mp_cargorobot", make_cargorobot)

@@ -169,11 +169,6 @@ class FruitTreeEnv(Env):
         return self._front.copy()
 
 
-def make_ftn(*, depth: int = 6, gamma: float = 0.99) -> FruitTreeEnv:
-    """Registry factory for ``"mp_ftn"``."""
+def make(*, depth: int = 6, gamma: float = 0.99) -> FruitTreeEnv:
+    """The env of ``envs.make("mp_ftn", ...)``."""
     return FruitTreeEnv(depth=depth, gamma=gamma)
-
-
-import envs as _envs  # noqa: E402  (envs/__init__.py imports this module after defining register)
-
-_envs.register("mp_ftn", make_ftn)

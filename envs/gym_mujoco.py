@@ -22,8 +22,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs.gym import MultiPartyEnv, _error, built_env, loop_jit
-from envs.mujoco_base import Physics
+from envs.gym_env import MultiPartyEnv, gym_error, built_env, loop_jit
+from envs.physics import Physics
 from envs.mujoco_native import _has_quaternions
 
 
@@ -43,7 +43,7 @@ class MujocoMultiPartyEnv(MultiPartyEnv):
         env = built_env(name, options)[0]
         for field, value in (("width", width), ("height", height)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise _error(f"make {field}", value, "an integer >= 1 (pixels)")
+                raise gym_error(f"make {field}", value, "an integer >= 1 (pixels)")
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / env.dt))}
         self._init_spaces(env, horizon, render_mode)
         # The model the engine's backend steps (with the cfrc_ext sensor where the env reads it).
@@ -95,7 +95,7 @@ class MujocoMultiPartyEnv(MultiPartyEnv):
                 self._renderer = mujoco.Renderer(self.model, self._height, self._width)
             except Exception as e:  # no GL context: the one-line hint, then MuJoCo's reason
                 reason = (str(e).strip().splitlines() or [""])[0]
-                from mppn_jax.gl import install_hint  # the one list of GL packages (render uses it too)
+                from envs.gl import install_hint  # the one list of GL packages (render uses it too)
 
                 raise RuntimeError(f"envs.gym: rendering needs an OpenGL backend: {install_hint()} "
                                    f"({type(e).__name__}: {reason})") from None

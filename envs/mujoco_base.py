@@ -36,7 +36,7 @@ import operator
 import os
 import re
 import sys
-from typing import Any, Dict, NamedTuple, Optional, Tuple
+from typing import Any, Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -62,6 +62,7 @@ def _import_mjx():
 mjx = _import_mjx()
 
 from envs.base import Env, State, bad_option, option_error
+from envs.physics import Physics
 from envs.mjx_unroll import unroll_small_ops
 
 BACKENDS = ("auto", "mjx", "mujoco")
@@ -216,19 +217,6 @@ def brax_asset(name: str) -> str:
     if not os.path.exists(path):
         raise FileNotFoundError(f"brax asset {name!r} not found at {path}")
     return path
-
-
-class Physics(NamedTuple):
-    """What observations and objective terms may read (jax or numpy arrays)."""
-
-    qpos: Any
-    qvel: Any
-    xpos: Any  # (nbody, 3)
-    cinert: Any  # (nbody, 10)
-    cvel: Any  # (nbody, 6)
-    qfrc_actuator: Any
-    cfrc_ext: Any  # (nbody, 6)
-    subtree_com: Any  # (nbody, 3)
 
 
 def _field(d, name):

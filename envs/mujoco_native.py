@@ -44,7 +44,7 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from envs.mujoco_base import Physics
+from envs.physics import Physics
 
 # time, qpos, qvel, act, history, plugin, the solver warm start and every user input (ctrl,
 # applied forces, mocap, eq_active, userdata): the rows of ``mujoco.batch.Batch``.

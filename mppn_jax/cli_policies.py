@@ -145,7 +145,7 @@ def replay_main(args) -> int:
 def render_main(args) -> int:
     """Exit code 2 on a bad argument or file, 1 when rendering cannot run here (no OpenGL, no
     imageio): one line on stderr, before anything compiles."""
-    from mppn_jax import gl
+    from envs import gl
     from mppn_jax.config import ConfigError
     from mppn_jax.render import render
 

@@ -1,8 +1,9 @@
-"""The one error type for bad input (a leaf module: everything may import it)."""
+"""The one error type for bad input (a leaf module: everything may import it).
 
+``ConfigError`` is defined in ``envs.errors``, below both packages, so that an env option
+check and a config check raise the same class.
+"""
 
-class ConfigError(ValueError):
-    """A config field (or a file around a run) has a value outside its allowed range.
+from envs.errors import ConfigError
 
-    The message names the field, the value and the allowed values, in one line.
-    """
+__all__ = ["ConfigError"]

@@ -5,7 +5,7 @@ Each policy file (``pick --out``) is rolled out for one episode of ``replay``'s 
 (episode k of seed s: reset key ``split(PRNGKey(s), n)[k]``) by ``policy_file.trace``, the
 same rollout ``replay`` runs, which also returns the physics state before the first and after
 every control step. Each frame sets ``MjData.qpos``/``qvel`` to one of those states,
-``mj_forward``s and draws it with ``mujoco.Renderer`` offscreen (``mppn_jax.gl`` picks the GL
+``mj_forward``s and draws it with ``mujoco.Renderer`` offscreen (``envs.gl`` picks the GL
 backend), so the video shows the replayed trajectory, not a re-simulation. A tile is a caption
 band (the policy, the episode, the step and the episode's objectives by name, aggregated as the
 engine does: docs/method.md §9; ``mppn_jax.captions``) above the frame; tiles go left to
@@ -24,7 +24,7 @@ from typing import Dict, Iterator, List, Optional, Sequence, Union
 
 import numpy as np
 
-from mppn_jax import gl
+from envs import gl
 from mppn_jax.captions import BACKGROUND, Captions
 from mppn_jax.errors import ConfigError
 from mppn_jax.policy_file import LoadedPolicy, load_policy, trace

@@ -23,7 +23,8 @@ import pytest
 
 import envs
 from envs.mujoco_base import physics_from_mujoco
-from mppn_jax import captions, cli, gl
+from envs import gl
+from mppn_jax import captions, cli
 from mppn_jax.build import make_env
 from mppn_jax.config import Config, ConfigError
 from mppn_jax.pick import Member, RunData

@@ -18,7 +18,7 @@ import platform
 import sys
 from typing import Callable, Mapping, Optional
 
-from mppn_jax.errors import ConfigError
+from envs.errors import ConfigError
 
 BACKENDS = ("egl", "osmesa", "glfw")
 # Debian/Ubuntu packages each backend needs (EGL: glvnd's libEGL, Mesa's EGL vendor and its
