@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     if args.compare:
         return compare(*args.compare)
     from mppn_jax import Config, evolve
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     doc = {}
     for name in args.runs:

@@ -31,7 +31,7 @@ CHILD = r"""
 import json, sys, time
 import jax
 from mppn_jax import Config, evolve
-from mppn_jax.runfiles import versions
+from mppn_jax.runner.runfiles import versions
 env, n, t, g, backend = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
 opts = {} if backend == "default" else {"backend": backend}
 r = evolve(Config(env=env, env_options=opts, population_size=n, horizon=t, generations=g, progress=False, seed=0))
@@ -87,7 +87,7 @@ def main(argv=None):
     }
     if "old_default" in med:
         doc["ratio_plain_to_old_default"] = med["plain"] / med["old_default"]
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     emit_json(doc, args.out)
 

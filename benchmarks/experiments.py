@@ -40,8 +40,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mppn_jax import Config, evolve  # noqa: E402
-from mppn_jax.checkpoint import atomic_savez, atomic_write_json  # noqa: E402
-from mppn_jax.runfiles import versions  # noqa: E402
+from mppn_jax.runner.checkpoint import atomic_savez, atomic_write_json  # noqa: E402
+from mppn_jax.runner.runfiles import versions  # noqa: E402
 
 # Budget presets: population N, generations G, horizon T (None = the env's own, e.g. FTN depth).
 PRESETS = {
@@ -248,7 +248,7 @@ def check_finished_fill(jobs: list[Job], out: str) -> None:
     """
     from mppn_jax import algorithms
     from mppn_jax.algorithms.mppn import LEGACY_FILL
-    from mppn_jax.config import LEGACY_RELAXATION
+    from mppn_jax.runner.config import LEGACY_RELAXATION
 
     legacy = {"fill": LEGACY_FILL, "relaxation": LEGACY_RELAXATION}
     stale = []
@@ -358,7 +358,7 @@ def rescore(cell) -> None:
     not changed since the run, this reproduces the run's own numbers."""
     import jax.numpy as jnp
 
-    from mppn_jax import metrics, sorting
+    from mppn_jax.core import metrics, sorting
 
     low, high = current_table(cell["env"])
     cell["table_changed"] = not (np.allclose(low, cell.get("low", low)) and np.allclose(high, cell.get("high", high)))
@@ -617,7 +617,7 @@ def into_docs(out: str, doc_path: str) -> None:
         os.replace(os.path.join(report_dir, n), os.path.join(fig_dir, n))
     rel = os.path.relpath(fig_dir, report_dir)
     report = re.sub(r"!\[([^\]]+\.png)\]\(([^)/]+\.png)\)", lambda m: f"![{m[1]}]({rel}/{m[2]})", report)
-    from mppn_jax.checkpoint import atomic_write_bytes
+    from mppn_jax.runner.checkpoint import atomic_write_bytes
 
     for path, text in ((doc_path, doc), (os.path.join(report_dir, "report.md"), report)):
         atomic_write_bytes(path, lambda fh: fh.write(text.encode()))

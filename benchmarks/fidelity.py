@@ -48,7 +48,7 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 
 import envs  # noqa: E402
-from mppn_jax.compile import compiler_options  # noqa: E402
+from mppn_jax.runner.compile import compiler_options  # noqa: E402
 
 TOLERANCE = {"qpos": 1e-3, "qvel": 1e-2}  # the 20-step MJX-vs-C tolerances (tests/test_mujoco_envs.py)
 PERTURBATION = 1e-7
@@ -236,8 +236,8 @@ def main(argv=None) -> int:
     for text in args.candidate:
         label, _, spec = text.partition("=")
         candidates[label] = json.loads(spec)
-    from mppn_jax.checkpoint import emit_json
-    from mppn_jax.runfiles import versions
+    from mppn_jax.runner.checkpoint import emit_json
+    from mppn_jax.runner.runfiles import versions
 
     doc = {"benchmark": "fidelity", "tolerance": TOLERANCE, "perturbation": PERTURBATION, "seeds": SEEDS,
            "kinds": list(KINDS), "envs": {}}

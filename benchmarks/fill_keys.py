@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mppn_jax import Config, algorithms, evolve  # noqa: E402
 from mppn_jax.cli import DEMO  # noqa: E402
-from mppn_jax.runfiles import versions  # noqa: E402
+from mppn_jax.runner.runfiles import versions  # noqa: E402
 
 
 def run_record(r) -> dict:

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from mppn_jax import Config, evolve
-from mppn_jax.runfiles import versions
+from mppn_jax.runner.runfiles import versions
 
 
 def main(argv=None):
@@ -72,7 +72,7 @@ def main(argv=None):
         "summary": summary,
         "runs": runs,
     }
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     emit_json(doc, args.out)
 

@@ -47,7 +47,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mppn_jax import Config, evolve  # noqa: E402
-from mppn_jax.checkpoint import atomic_write_json, emit_json  # noqa: E402
+from mppn_jax.runner.checkpoint import atomic_write_json, emit_json  # noqa: E402
 
 ENVS = ("mp_halfcheetah", "mp_hopper")
 ALGORITHMS = ("mppn", "mppn_moppo")
@@ -66,9 +66,9 @@ def base_config(env_name: str, seed: int, args) -> Config:
 def budget(config: Config) -> dict:
     """The run's env steps per evaluation of the population, initial evaluations and PPO steps
     per generation, from the resolved config (the same resolution ``evolve`` makes)."""
-    from mppn_jax.build import resolve_defaults
-    from mppn_jax.compile import DEFAULT_CACHE
-    from mppn_jax.knobs import resolve
+    from mppn_jax.runner.build import resolve_defaults
+    from mppn_jax.runner.compile import DEFAULT_CACHE
+    from mppn_jax.runner.knobs import resolve
 
     config = resolve_defaults(config)
     problem = DEFAULT_CACHE.problem(config)

@@ -44,7 +44,7 @@ def measure_low(env_name: str, horizon: int, members: int, solver_preset: str = 
     import jax.numpy as jnp
 
     from mppn_jax import Config
-    from mppn_jax.build import build_problem
+    from mppn_jax.runner.build import build_problem
 
     values = {}
     for policy in ("mlp", "linear"):
@@ -109,7 +109,7 @@ def main(argv=None):
                     help="the envs' solver settings for the lows (default: fast, those of the committed table)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
-    from mppn_jax.runfiles import versions
+    from mppn_jax.runner.runfiles import versions
 
     earlier = json.load(open(args.low_from))["tables"] if args.low_from else {}
     tables = {}
@@ -139,7 +139,7 @@ def main(argv=None):
            "cells": list(args.cells), "tables": tables, "versions": versions()}
     print(json.dumps(doc, indent=2))
     if args.out:
-        from mppn_jax.checkpoint import atomic_write_json
+        from mppn_jax.runner.checkpoint import atomic_write_json
 
         atomic_write_json(args.out, doc)
 

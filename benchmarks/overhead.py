@@ -27,10 +27,10 @@ import jax
 import numpy as np
 
 from mppn_jax import Config, evolve
-from mppn_jax.build import resolve_defaults
-from mppn_jax.compile import DEFAULT_CACHE, compiler_options
-from mppn_jax.knobs import resolve
-from mppn_jax.runfiles import versions
+from mppn_jax.runner.build import resolve_defaults
+from mppn_jax.runner.compile import DEFAULT_CACHE, compiler_options
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.runner.runfiles import versions
 
 NOTE = ("Timed on a shared machine: a background experiment grid keeps its cores busy, so absolute "
         "figures are noisy; the ratios, measured side by side in one process, are what count.")
@@ -138,7 +138,7 @@ def main(argv=None) -> None:
     if not args.skip_cargorobot:
         cargo = Config(env="mp_cargorobot", population_size=64, generations=300, progress=False, checkpoint_every=0)
         doc["mp_cargorobot"] = compare(cargo, repeats=1, old_repeats=1, with_scan=False)
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     emit_json(doc, args.out)
 

@@ -48,7 +48,7 @@ def run_pymoo(config, seed: int, generations: int, box: float):
     from pymoo.core.problem import Problem
     from pymoo.optimize import minimize
 
-    from mppn_jax.build import build_problem
+    from mppn_jax.runner.build import build_problem
 
     problem = build_problem(config.replace(obs_norm=False))
     evaluate = jax.jit(problem.evaluate)
@@ -86,7 +86,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from mppn_jax import Config, evolve
-    from mppn_jax.runfiles import versions
+    from mppn_jax.runner.runfiles import versions
 
     runs = []
     for seed in args.seeds:
@@ -119,7 +119,7 @@ def main(argv=None):
     doc = {"benchmark": "pymoo_nsga2", "env": args.env, "population_size": args.population_size,
            "generations": args.generations, "horizon": args.horizon, "settings": args.settings,
            "summary": summary, "runs": runs, "versions": versions()}
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     emit_json(doc, args.out)
 

@@ -52,8 +52,8 @@ def reevaluate(cell, k: int) -> dict:
 
     import envs
     from mppn_jax import Config
-    from mppn_jax.build import build_problem
-    from mppn_jax.obs_norm import Normaliser
+    from mppn_jax.runner.build import build_problem
+    from mppn_jax.core.obs_norm import Normaliser
 
     data = np.load(cell["_npz"], allow_pickle=False)
     # The run's own physics: cells from before issue 16 name no solver preset and ran on "fast".
@@ -159,12 +159,12 @@ def main(argv=None):
     ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args(argv)
     cells_dir = os.path.join(args.cells, "cells") if os.path.isdir(os.path.join(args.cells, "cells")) else args.cells
-    from mppn_jax.runfiles import versions
+    from mppn_jax.runner.runfiles import versions
 
     rows = [summarise(c, args.reeval) for c in load(cells_dir, args.algorithms, args.settings, args.envs)]
     doc = {"benchmark": "quality", "cells": os.path.abspath(cells_dir), "targets": targets(rows), "runs": rows,
            "versions": versions()}
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     emit_json(doc, args.out)
 

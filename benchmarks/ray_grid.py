@@ -28,7 +28,7 @@ import time
 import traceback
 from typing import Callable, Optional, Sequence
 
-from mppn_jax.checkpoint import atomic_write_json
+from mppn_jax.runner.checkpoint import atomic_write_json
 from mppn_jax.errors import ConfigError
 
 INSTALL_HINT = "--ray: needs Ray, the cluster extra: pip install -e \".[cluster]\""
@@ -94,7 +94,7 @@ def connect(address: Optional[str], num_cpus: Optional[int] = None) -> bool:
     if address:
         ray.init(address=address)
     else:
-        from mppn_jax.devices import cores
+        from mppn_jax.runner.devices import cores
 
         # address="local": a new Ray of our own, never a cluster that RAY_ADDRESS or a
         # leftover /tmp/ray/ray_current_cluster names (ray.init()'s default would join it).
@@ -132,7 +132,7 @@ def run(jobs: Sequence, out: str, cell_fn: Callable, write_fn: Callable, *, is_d
     import ray
     import ray.cloudpickle as cloudpickle
 
-    from mppn_jax.devices import cores
+    from mppn_jax.runner.devices import cores
 
     cpus = int(cpus_per_cell or cores())
     # Pickled by value: a cluster's workers need not have the driver's scripts on their path.

@@ -74,7 +74,7 @@ PROCESS_ENVS = {
 CHILD = r"""
 import json, sys
 spec = json.loads(sys.argv[1])
-from mppn_jax import distributed
+from mppn_jax.runner import distributed
 if spec.get("processes", 1) > 1:
     distributed.initialize(spec["coordinator"], spec["processes"], spec["rank"], initialization_timeout_s=300)
 sys.path.insert(0, "benchmarks")
@@ -163,12 +163,13 @@ def measure_generation(spec):
     import jax
     import numpy as np
 
-    from mppn_jax import Config, distributed
-    from mppn_jax.build import resolve_defaults
-    from mppn_jax.compile import DEFAULT_CACHE as cache
-    from mppn_jax.compile import replicated_sharding, uses_devices
-    from mppn_jax.knobs import resolve
-    from mppn_jax.runfiles import versions
+    from mppn_jax import Config
+    from mppn_jax.runner import distributed
+    from mppn_jax.runner.build import resolve_defaults
+    from mppn_jax.runner.compile import DEFAULT_CACHE as cache
+    from mppn_jax.runner.compile import replicated_sharding, uses_devices
+    from mppn_jax.runner.knobs import resolve
+    from mppn_jax.runner.runfiles import versions
 
     config = resolve_defaults(Config(**spec["config"], progress=False))
     problem = cache.problem(config)
@@ -308,7 +309,7 @@ def _same(a: str, b: str) -> bool:
 
 def ray_part(args) -> dict:
     """Cells per hour of one grid: the serial runner against Ray, on the same ``args.cpus`` cores."""
-    from mppn_jax.runfiles import versions
+    from mppn_jax.runner.runfiles import versions
 
     mask = sorted(os.sched_getaffinity(0))
     if not 1 <= args.cpus <= len(mask):
@@ -362,12 +363,12 @@ def measure_rollouts(spec):
 
     import envs
     from mppn_jax import Config
-    from mppn_jax.build import resolve_defaults
-    from mppn_jax.compile import DEFAULT_CACHE as cache
-    from mppn_jax.compile import compiler_options
-    from mppn_jax.knobs import resolve
-    from mppn_jax.rollout import env_problem
-    from mppn_jax.runfiles import versions
+    from mppn_jax.runner.build import resolve_defaults
+    from mppn_jax.runner.compile import DEFAULT_CACHE as cache
+    from mppn_jax.runner.compile import compiler_options
+    from mppn_jax.runner.knobs import resolve
+    from mppn_jax.rl.rollout import env_problem
+    from mppn_jax.runner.runfiles import versions
 
     def best(fn, reps):
         times = []
@@ -416,10 +417,10 @@ def measure_gathers(spec):
     import numpy as np
 
     from mppn_jax import Config
-    from mppn_jax.build import resolve_defaults
-    from mppn_jax.compile import DEFAULT_CACHE as cache
-    from mppn_jax.compile import replicated_sharding
-    from mppn_jax.knobs import resolve
+    from mppn_jax.runner.build import resolve_defaults
+    from mppn_jax.runner.compile import DEFAULT_CACHE as cache
+    from mppn_jax.runner.compile import replicated_sharding
+    from mppn_jax.runner.knobs import resolve
 
     config = resolve_defaults(Config(env=spec["env"], env_options={"backend": "mjx"},
                                      population_size=spec["population_size"], horizon=1, progress=False))
@@ -530,7 +531,7 @@ def main(argv=None):
             if args.part != "all":
                 raise
             doc[part] = {"skipped": str(e)}
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     emit_json(doc, args.out)
 

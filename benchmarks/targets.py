@@ -38,7 +38,7 @@ def party_hvs(cell, rows) -> np.ndarray:
     """``(K,)`` each party's HV (normalised units) of the cell's front rows ``rows``."""
     import jax.numpy as jnp
 
-    from mppn_jax import metrics
+    from mppn_jax.core import metrics
 
     low, high = experiments.current_table(cell["env"])
     partition = tuple(tuple(p) for p in cell["partition"])

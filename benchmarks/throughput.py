@@ -44,11 +44,11 @@ import mujoco.rollout
 import numpy as np
 
 import envs
-from mppn_jax.config import Config
-from mppn_jax.knobs import resolve
-from mppn_jax.compile import DEFAULT_CACHE, compiler_options, replicated_sharding, uses_devices
-from mppn_jax.runfiles import versions
-from mppn_jax.rollout import env_problem
+from mppn_jax.runner.config import Config
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.runner.compile import DEFAULT_CACHE, compiler_options, replicated_sharding, uses_devices
+from mppn_jax.runner.runfiles import versions
+from mppn_jax.rl.rollout import env_problem
 
 
 def numpy_mlp(params_flat, unravel, p):
@@ -161,7 +161,7 @@ def measure_reference(env, problem, params, p, horizon, nthread):
     from jax.flatten_util import ravel_pytree
 
     from envs.mujoco_base import Physics, load_model
-    from mppn_jax.policy import MLP
+    from mppn_jax.rl.policy import MLP
 
     # cfrc_ext is only filled for a sensor that needs it (see envs.mujoco_native).
     model = load_model(env.xml, env.solver_options, rne_sensor=env.rne_postconstraint)
@@ -293,7 +293,7 @@ def main(argv=None):
                 records += measure_all(name, p, preset, args)
     doc = {"benchmark": "throughput", "records": records,
            "versions": versions()}
-    from mppn_jax.checkpoint import emit_json
+    from mppn_jax.runner.checkpoint import emit_json
 
     emit_json(doc, args.out)
 

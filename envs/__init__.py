@@ -90,7 +90,7 @@ def check_options(name: str, given) -> None:
 def recorded_options(name: str, options, solver=None) -> dict:
     """The options that rebuild a recorded run's env: ``options`` with an MP-MuJoCo env's
     ``backend`` and ``solver_preset`` made explicit, so that changing a default does not change a
-    replayed or resumed run's physics. Runs since issue 16 record both (``resolve_defaults``);
+    replayed or resumed run's physics. Runs recorded since solver presets exist record both (``resolve_defaults``);
     an older record lacks them and ran on the defaults of its time.
 
     Args:
@@ -103,7 +103,7 @@ def recorded_options(name: str, options, solver=None) -> dict:
     options = dict(options or {})
     if name not in MUJOCO_ENVS:
         return options
-    if "backend" not in options:  # recorded before backend="auto" (issue 16): MJX was the default
+    if "backend" not in options:  # recorded before backend="auto": MJX was the default
         options["backend"] = "mjx"
     if "solver_preset" not in options:
         if isinstance(solver, dict) and "preset" in solver:
@@ -121,7 +121,7 @@ def make(name: str, **options) -> Env:
     """Build the env ``name`` with its options, checked before anything is built.
 
     Raises:
-        ConfigError (``mppn_jax.config``, a ``ValueError``): unknown name, or a bad option value;
+        ConfigError (``mppn_jax.runner.config``, a ``ValueError``): unknown name, or a bad option value;
             one line naming the field and its allowed values.
         ConfigError that is also a ``TypeError``: an option the env does not take (the message
             lists those it does).

@@ -4,7 +4,7 @@ Each registered multi-party env becomes a ``gymnasium.Env`` with a vector reward
 MO-Gymnasium defines it (``reward_space``, ``reward_dim``): the reward of a step is the env's
 per-step objective vector ``State.reward`` (docs/method.md §1: every entry maximised), in the
 order of ``objective_names``. The engine's objective is the episode mean of those terms over
-the steps before termination (docs/method.md §9; ``mppn_jax/rollout.py``), or their sum on
+the steps before termination (docs/method.md §9; ``mppn_jax/rl/rollout.py``), or their sum on
 MP-FTN (``aggregation="sum"``), so over an episode of n steps ``sum(rewards) = n × objectives``
 (MP-FTN: ``= objectives``). ``tests/test_gym.py`` checks this against the engine.
 

@@ -73,7 +73,7 @@ def built_env(name: str, options: Dict[str, Any]):
 
 def episode_key(seed: int, episode: int) -> jax.Array:
     """The evaluation key of episode ``episode`` after ``reset(seed=seed)``: ``split(PRNGKey(seed),
-    K)[episode]`` for any K > episode, as ``mppn_jax.policy_file.replay`` draws them.
+    K)[episode]`` for any K > episode, as ``mppn_jax.tools.policy_file.replay`` draws them.
 
     Computed as ``fold_in``, the same key under jax's default partitionable threefry (the split
     itself, a new shape per episode, would compile once per episode)."""

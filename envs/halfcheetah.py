@@ -24,12 +24,12 @@ steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays a
 with the XML's own settings (within the 20-step tolerances). MJX and C part by step 20 on the
 same episodes with every setting: float32 rounding, grown by the env's chaos (C against itself
 from a 1e-7 change of qpos parts as often), not the solver (MJX in float64 equals C to 4e-12). The ``"fast"`` preset, the settings of
-every run before issue 16 (the committed grid included), and how it was chosen:
+every run before solver presets existed (the committed grid included), and how it was chosen:
 
 Fast preset: Newton with ``iterations = 3``,
-``ls_iterations = 4`` (XML: 4 and 50). The issue's first probe used ``iterations = 1``; at
+``ls_iterations = 4`` (XML: 4 and 50). A first probe used ``iterations = 1``; at
 T = 1000 that diverges for some random MLP policies (1 of 64 went NaN, others reached torso
-heights 500 m and |v_x| ≈ 9). Earlier stops used ``iterations = 2``, chosen from one 20-step
+heights 500 m and |v_x| ≈ 9). An earlier version used ``iterations = 2``, chosen from one 20-step
 MJX-vs-C trajectory; over 5 reset draws with random actions, MJX and MuJoCo C with that
 setting were 2e-3 to 7e-2 apart in qpos after 20 control steps in 3 episodes (the truncated
 solvers' iterates differ, and contacts amplify the difference). With 3 iterations both follow
@@ -63,7 +63,7 @@ class HalfCheetah(MujocoEnv):
     xml = "half_cheetah.xml"
     frame_skip = 5
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
-    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    # "fast": the throughput-tuned settings every run before solver presets existed used (module docstring).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 3, "ls_iterations": 4}}
     alpha = 0.1
     party_names = ("efficiency", "safety")

@@ -46,7 +46,7 @@ docs/fidelity.md §3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh 
 steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays as close to C as
 with the XML's own settings (within the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 13
 of 20 by step 20 (the chaos floor is 1e-5 in qpos). The ``"fast"`` preset, the settings of every
-run before issue 16 (the committed grid included), and how it was chosen:
+run before solver presets existed (the committed grid included), and how it was chosen:
 
 Fast preset: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 8``,
 ``ls_iterations = 50``), Newton, pyramidal cone, Euler with implicit joint damping (kept: brax's
@@ -101,7 +101,7 @@ class Humanoid(MujocoEnv):
     xml = "humanoid.xml"
     frame_skip = 5
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
-    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    # "fast": the throughput-tuned settings every run before solver presets existed used (module docstring).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 2, "ls_iterations": 4}}
     reset_noise = (1e-2, 1e-2)
     alpha = 0.1

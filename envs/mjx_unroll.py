@@ -1,4 +1,4 @@
-"""Re-express MJX's dense factorisations as element-wise code for XLA:CPU (issue 3).
+"""Re-express MJX's dense factorisations as element-wise code for XLA:CPU.
 
 Under ``vmap`` over a population, XLA:CPU runs MJX's per-member ``cholesky`` and
 ``triangular_solve`` (the Newton solver's Hessian, the mass matrix) as jaxlib's batched LAPACK

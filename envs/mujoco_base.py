@@ -3,8 +3,7 @@
 One definition per task: the Gym-style XML model that ships with brax (read from the installed
 package, not copied), the MuJoCo v4 observation, the v4 reset noise, and the per-objective terms.
 Observations and objective terms read only a ``Physics`` view of the state (qpos, qvel, body
-positions, ...), so the same code serves MJX and MuJoCo C (the fidelity tests, and the native
-backend of a later issue).
+positions, ...), so the same code serves MJX and MuJoCo C (``envs.mujoco_native``) alike.
 
 Actions: the policy's ``[-1, 1]`` output is mapped linearly onto each actuator's control range
 (and clipped to it), so ``−α‖a‖²`` is in actuator units. One env step = ``frame_skip`` physics
@@ -13,7 +12,7 @@ steps (v4), run as a ``lax.scan`` (compiles once, not ``frame_skip`` times).
 Solver settings (docs/envs.md, docs/fidelity.md §3): ``solver_preset`` picks the env's
 ``mjOption`` overrides, ``"faithful"`` (default: measured so that MJX tracks MuJoCo C with the
 same model, ``benchmarks/fidelity.py``), ``"fast"`` (throughput-tuned, fewer solver iterations;
-what every run before issue 16 used) or ``"xml"`` (the XML's own ``<option>``), and
+what every run before solver presets existed used) or ``"xml"`` (the XML's own ``<option>``), and
 ``solver_options`` overrides single fields on top. Both backends load the same model. Each field
 is range-checked before the model loads (``solver_option_values``; enums by name or value, only
 those MJX supports).

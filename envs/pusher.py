@@ -39,7 +39,7 @@ Solver settings: the default, ``solver_preset="faithful"``, is the XML's own ``<
 (``iterations = 20``) with ``ls_iterations = 8`` instead of MuJoCo's 50, the choice of
 docs/fidelity.md §3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh episodes): MuJoCo C
 steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays as close to C as
-with the XML's own settings (within the 20-step tolerances). The ``"fast"`` preset, the settings of every run before issue 16 (the
+with the XML's own settings (within the 20-step tolerances). The ``"fast"`` preset, the settings of every run before solver presets existed (the
 committed grid included), and how it was chosen:
 
 Fast preset: ``{"iterations": 2, "ls_iterations": 4}`` (XML: ``iterations = 20``,
@@ -102,7 +102,7 @@ class Pusher(MujocoEnv):
     xml = "pusher.xml"
     frame_skip = 5
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
-    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    # "fast": the throughput-tuned settings every run before solver presets existed used (module docstring).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 2, "ls_iterations": 4}}
     physics_fields = ("qpos", "qvel", "xpos")
     reset_noise = (0.0, 5e-3)

@@ -38,7 +38,7 @@ docs/fidelity.md §3 (``benchmarks/fidelity.py``: 10 random and 10 smooth fresh 
 steps the XML's trajectories with it bit for bit over 100 steps, and MJX stays as close to C as
 with the XML's own settings (within the 20-step tolerances). Measured there on the same episodes, ``"fast"`` leaves the tolerance on 2
 of 20 by step 20 (a truncated line search; the chaos floor is 2e-6). The ``"fast"`` preset, the
-settings of every run before issue 16 (the committed grid included), and how it was chosen:
+settings of every run before solver presets existed (the committed grid included), and how it was chosen:
 
 Fast preset: ``{"iterations": 4, "ls_iterations": 4}`` (XML: ``iterations = 4``,
 ``ls_iterations = 50``; Newton, pyramidal cone, Euler). Fewer iterations change the walker's
@@ -95,7 +95,7 @@ class Walker(MujocoEnv):
     xml = "walker2d.xml"
     frame_skip = 4
     # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
-    # "fast": the throughput-tuned settings every run before issue 16 used (module docstring).
+    # "fast": the throughput-tuned settings every run before solver presets existed used (module docstring).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 4, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)
     alpha = 1e-3

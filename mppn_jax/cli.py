@@ -31,7 +31,7 @@ DEMO = {"env": "mp_cargorobot", "population_size": 64, "generations": 300}
 def _parse_option(text: str):
     """``KEY=VALUE`` -> ``(key, value)``. A missing ``=`` is a ``ConfigError`` (one line), raised
     when the config is built, not argparse's usage text."""
-    from mppn_jax.config import ConfigError
+    from mppn_jax.runner.config import ConfigError
 
     if "=" not in text or not text.split("=", 1)[0]:
         raise ConfigError(f"--env-option: got {text!r}; allowed: KEY=VALUE (e.g. depth=5)")
@@ -53,7 +53,7 @@ class _Version(argparse.Action):
         import jax
         import mujoco
 
-        from mppn_jax import __version__
+        from mppn_jax._version import __version__
 
         devices = jax.devices()
         print(f"mppn-jax {__version__}, jax {jax.__version__}, mujoco {mujoco.__version__}, "
@@ -63,9 +63,10 @@ class _Version(argparse.Action):
 
 def build_parser() -> argparse.ArgumentParser:
     import envs
-    from mppn_jax.problems import TEST_PROBLEMS
-    from mppn_jax import algorithms, distributed
-    from mppn_jax.config import REFERENCES, RELAXATIONS
+    from mppn_jax.core.problems import TEST_PROBLEMS
+    from mppn_jax import algorithms
+    from mppn_jax.runner import distributed
+    from mppn_jax.runner.config import REFERENCES, RELAXATIONS
 
     names = sorted(envs.registered_names()) + sorted(TEST_PROBLEMS)
     parser = argparse.ArgumentParser(prog="python -m mppn_jax", description="MPPN-MORL in JAX.")
@@ -152,7 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="seconds after which a silent process counts as dead and the others stop (default 100)")
     dist.add_argument("--init-timeout", type=int, default=300, metavar="S",
                       help="seconds to wait for every process to join before giving up (default 300)")
-    from mppn_jax import cli_policies, report
+    from mppn_jax import cli_policies
+    from mppn_jax.tools import report
 
     cli_policies.add_parsers(sub)
     report.add_parser(sub)
@@ -160,9 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args):
-    from mppn_jax.config import Config
+    from mppn_jax.runner.config import Config
 
-    from mppn_jax.checkpoint import read_header
+    from mppn_jax.runner.checkpoint import read_header
 
     fields = dict(read_header(args.resume)["config"]) if args.resume else {}
     if args.config:
@@ -216,7 +218,7 @@ def read_config_file(path: str) -> dict:
         ConfigError: one line, for a missing or unreadable file, malformed JSON, or JSON that
             is not an object.
     """
-    from mppn_jax.config import ConfigError
+    from mppn_jax.runner.config import ConfigError
 
     what = f"--config {path}"
     try:
@@ -239,7 +241,7 @@ def read_config_file(path: str) -> dict:
 def decay_line(final) -> list:
     """One line when the front ended below ``DECAY_RATIO`` × its peak, so a decaying run shows
     without reading the curves (none otherwise)."""
-    from mppn_jax.result import DECAY_RATIO
+    from mppn_jax.runner.result import DECAY_RATIO
 
     ratio = final.get("mphv_final_over_peak")
     if ratio is None or ratio >= DECAY_RATIO:
@@ -282,21 +284,21 @@ def main(argv=None) -> int:
     if args.command in cli_policies.COMMANDS:
         return cli_policies.main(args)
     if args.command == "report":
-        from mppn_jax import report
+        from mppn_jax.tools import report
 
         return report.main(args)
     if args.out is None and args.resume is None:
         parser.error("the following arguments are required: --out (unless --resume)")
     out = args.out if args.out is not None else os.path.dirname(os.path.abspath(args.resume))
-    from mppn_jax.signals import ExitOnSignal
+    from mppn_jax.runner.signals import ExitOnSignal
 
     with ExitOnSignal(out):  # a signal outside the generation loop: one line, exit 128 + signal
         return _run(args, out)
 
 
 def _run(args, out: str) -> int:
-    from mppn_jax import distributed
-    from mppn_jax.config import ConfigError
+    from mppn_jax.runner import distributed
+    from mppn_jax.runner.config import ConfigError
     from mppn_jax.evolve import evolve
 
     try:
@@ -314,7 +316,7 @@ def _run(args, out: str) -> int:
 
             jax.config.update("jax_enable_compilation_cache", False)
         else:
-            from mppn_jax import persistent_cache
+            from mppn_jax.runner import persistent_cache
 
             persistent_cache.enable(args.compile_cache)
         # Before anything starts JAX's backends (the config and the problem may make arrays).

@@ -72,10 +72,10 @@ def main(args) -> int:
 def pick_main(args) -> int:
     import importlib
 
-    pick_lib = importlib.import_module("mppn_jax.pick")  # the module (mppn_jax.pick is also the function)
-    from mppn_jax import policy_file
-    from mppn_jax.checkpoint import atomic_write_json
-    from mppn_jax.config import ConfigError
+    pick_lib = importlib.import_module("mppn_jax.tools.pick")  # the module (mppn_jax.pick is also the function)
+    from mppn_jax.tools import policy_file
+    from mppn_jax.runner.checkpoint import atomic_write_json
+    from mppn_jax.runner.config import ConfigError
 
     try:
         minimum = {}
@@ -113,8 +113,8 @@ def pick_main(args) -> int:
 def replay_main(args) -> int:
     import numpy as np
 
-    from mppn_jax import policy_file
-    from mppn_jax.config import ConfigError
+    from mppn_jax.tools import policy_file
+    from mppn_jax.runner.config import ConfigError
 
     try:
         if args.episodes < 1:
@@ -146,8 +146,8 @@ def render_main(args) -> int:
     """Exit code 2 on a bad argument or file, 1 when rendering cannot run here (no OpenGL, no
     imageio): one line on stderr, before anything compiles."""
     from envs import gl
-    from mppn_jax.config import ConfigError
-    from mppn_jax.render import render
+    from mppn_jax.runner.config import ConfigError
+    from mppn_jax.tools.render import render
 
     camera = int(args.camera) if args.camera is not None and args.camera.isdigit() else args.camera
     try:

@@ -11,7 +11,7 @@ resume=path)`` continues from a checkpoint to a result identical to an uninterru
 config, same seed ⇒ same results, bit for bit, however the generations were cut into chunks).
 
 Everything that can be wrong with the files around a run is checked before anything compiles
-(a one-line ``ConfigError``; ``mppn_jax.runfiles``). SIGINT / SIGTERM stop the loop at the
+(a one-line ``ConfigError``; ``mppn_jax.runner.runfiles``). SIGINT / SIGTERM stop the loop at the
 next chunk boundary, a generation boundary, and write the checkpoint and results of the
 generations done (``final["interrupted"]``); a second signal aborts at once.
 """
@@ -30,17 +30,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppn_jax import algorithms, distributed
-from mppn_jax import checkpoint as ckpt
-from mppn_jax.build import resolve_defaults
-from mppn_jax.compile import CHUNK, DEFAULT_CACHE, CompileCache, replicated_sharding, uses_devices
-from mppn_jax.config import Config, ConfigError
-from mppn_jax.knobs import resolve
-from mppn_jax.problems import Problem
-from mppn_jax.result import Result, build_result
-from mppn_jax.runlog import RunLog
-from mppn_jax.runfiles import check_out_dir, check_resume, versions
-from mppn_jax.signals import StopOnSignal
+from mppn_jax import algorithms
+from mppn_jax.runner import distributed
+from mppn_jax.runner import checkpoint as ckpt
+from mppn_jax.runner.build import resolve_defaults
+from mppn_jax.runner.compile import CHUNK, DEFAULT_CACHE, CompileCache, replicated_sharding, uses_devices
+from mppn_jax.runner.config import Config, ConfigError
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.core.problems import Problem
+from mppn_jax.runner.result import Result, build_result
+from mppn_jax.runner.runlog import RunLog
+from mppn_jax.runner.runfiles import check_out_dir, check_resume, versions
+from mppn_jax.runner.signals import StopOnSignal
 
 # Wall time a chunk of generations aims at: the progress bar's refresh, and the longest a
 # signal waits for the loop to stop.
@@ -182,12 +183,22 @@ def _run(config, problem, static, knobs, eps_init, resume, out_dir, cache) -> Re
         result.final["interrupted"] = bool(interrupted)
         result.final["signal"] = signal.Signals(signum).name if interrupted else None
         if out_dir and writer:
-            result.save(out_dir)
+            write_outputs(result, out_dir)
         if not interrupted and stop.signum is not None:
             # It came after the last generation, while the results were written: they are
             # complete (the files say so); the command line still exits 128 + signal.
             result.final["signal"] = signal.Signals(stop.signum).name
     return result
+
+
+def write_outputs(result: Result, out_dir: str) -> None:
+    """Every file of a finished (or interrupted) run: ``results.json`` and ``front.npz``
+    (``Result.save``), ``fronts.png`` and ``history.png``, and ``report.html``, each atomically."""
+    from mppn_jax.tools import plots, report
+
+    result.save(out_dir)
+    plots.save_all(result, out_dir)
+    report.write_report(out_dir)
 
 
 def _prepare(config, problem, resume, out_dir, overwrite, cache, writer):

@@ -1,4 +1,4 @@
-"""The bounded MP-non-dominated archive past its capacity (docs/method.md §6; ``mppn_jax.archive``).
+"""The bounded MP-non-dominated archive past its capacity (docs/method.md §6; ``mppn_jax.core.archive``).
 
 The archive is fed more mutually MP-non-dominated points than it can hold, over several updates,
 mixed with points it must refuse (MP-dominated, copies within the tolerance, non-finite rows).
@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppn_jax import archive, sorting
+from mppn_jax.core import archive, sorting
 
 PARTITION = ((0, 1), (2, 3))
 M = 4

@@ -14,10 +14,10 @@ import pytest
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
 from mppn_jax import Config, algorithms
-from mppn_jax.config import ConfigError
-from mppn_jax.knobs import resolve
+from mppn_jax.runner.config import ConfigError
+from mppn_jax.runner.knobs import resolve
 from mppn_jax.algorithms import RankInputs
-from mppn_jax.compile import DEFAULT_CACHE
+from mppn_jax.runner.compile import DEFAULT_CACHE
 
 
 def _inputs(g=None, levels=None, violation=None, partition=((0, 1), (2,)), valid=None):

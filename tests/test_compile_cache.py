@@ -23,7 +23,7 @@ import json, jax
 hits = []
 jax.monitoring.register_event_listener(lambda name, **kw: hits.append(name) if name.endswith("/cache_hits") else None)
 import envs
-from mppn_jax.rollout import env_problem
+from mppn_jax.rl.rollout import env_problem
 problem = env_problem(envs.make("mp_halfcheetah", backend="mujoco"), horizon=5, hidden_sizes=(8,))
 params = problem.init(jax.random.PRNGKey(0), 4)
 key = jax.random.PRNGKey(1)
@@ -105,8 +105,9 @@ def test_compile_cache_dir_reaches_jax_before_the_run(tmp_path, monkeypatch):
     process, the run stubbed: the folder itself is the one tested above)."""
     import importlib
 
-    from mppn_jax import cli, persistent_cache
-    from mppn_jax.config import ConfigError
+    from mppn_jax import cli
+    from mppn_jax.runner import persistent_cache
+    from mppn_jax.runner.config import ConfigError
 
     seen = []
     monkeypatch.setattr(persistent_cache, "enable", lambda path=None, **kw: seen.append(("enable", path)))

@@ -13,11 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mppn_jax import Config, algorithms, evolve, function_problem, sorting, variation
+from mppn_jax import Config, algorithms, evolve, function_problem, variation
+from mppn_jax.core import sorting
 from mppn_jax.algorithms import Algorithm
-from mppn_jax.config import ConfigError
-from mppn_jax.engine import make_engine
-from mppn_jax.knobs import resolve
+from mppn_jax.runner.config import ConfigError
+from mppn_jax.runner.engine import make_engine
+from mppn_jax.runner.knobs import resolve
 
 PARTITION = ((0, 1), (2, 3))
 

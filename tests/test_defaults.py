@@ -24,8 +24,8 @@ import pytest
 import envs
 from envs.mujoco_base import brax_asset, load_model
 from mppn_jax import Config, ConfigError, evolve, zdt1
-from mppn_jax.build import resolve_defaults
-from mppn_jax.compile import CompileCache
+from mppn_jax.runner.build import resolve_defaults
+from mppn_jax.runner.compile import CompileCache
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MUJOCO_ENVS = ("mp_halfcheetah", "mp_hopper", "mp_walker", "mp_swimmer", "mp_pusher", "mp_humanoid")
@@ -88,7 +88,7 @@ def test_resolved_config_names_the_physics_and_old_checkpoints_keep_theirs(tmp_p
     """Configs record the solver preset as well as the backend; a checkpoint written before
     either default changed (no ``backend``, no ``solver_preset``) reads back as what it ran on:
     MJX with the "fast" settings, so a resume neither switches physics nor is refused."""
-    from mppn_jax import checkpoint as ckpt
+    from mppn_jax.runner import checkpoint as ckpt
 
     assert resolve_defaults(Config(env="mp_hopper")).env_options == {"backend": "mujoco", "solver_preset": "faithful"}
     fast = resolve_defaults(Config(env="mp_hopper", env_options={"solver_preset": "fast"}))

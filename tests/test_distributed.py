@@ -2,7 +2,7 @@
 population as one process with two devices.
 
 Oracles: the one-process, two-device run of the same command (bitwise: every float sum the
-selection reads goes through ``mppn_jax.numerics``, and MuJoCo C is bitwise at any batching, so
+selection reads goes through ``mppn_jax.core.numerics``, and MuJoCo C is bitwise at any batching, so
 MP-HalfCheetah on ``mujoco`` is bitwise too, not merely within tolerance), also under
 ``--distributed auto`` with ``srun``'s variables, and an uninterrupted run for one resumed in two
 processes. A process that dies or never comes must end the others within a bounded time with a

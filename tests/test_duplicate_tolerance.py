@@ -16,9 +16,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppn_jax import Config, archive, function_problem, metrics, sorting
-from mppn_jax.knobs import resolve
-from mppn_jax.engine import make_engine
+from mppn_jax import Config, function_problem
+from mppn_jax.core import archive, metrics, sorting
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.runner.engine import make_engine
 
 ONE_PARTY = ((0, 1),)
 # a and a_close are 1e-7 apart per objective (float32 represents the gap: the spacing near 0.2

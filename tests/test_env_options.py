@@ -13,9 +13,9 @@ import pytest
 
 import envs
 from mppn_jax.cli import main
-from mppn_jax.config import Config, ConfigError
-from mppn_jax.build import build_problem
-from mppn_jax.compile import CompileCache
+from mppn_jax.runner.config import Config, ConfigError
+from mppn_jax.runner.build import build_problem
+from mppn_jax.runner.compile import CompileCache
 
 ev = importlib.import_module("mppn_jax.evolve")  # the module; ``mppn_jax.evolve`` is also the function
 
@@ -233,7 +233,7 @@ def test_pick_pins_the_runs_solver_preset(tmp_path):
     run stepped: its ``problem.solver`` record, or "fast" for a run recorded before presets."""
     import json
 
-    from mppn_jax.pick import load_run
+    from mppn_jax.tools.pick import load_run
 
     names = ["forward_speed", "vertical_speed", "pitch", "energy"]
     z = dict(objectives=np.zeros((2, 4)), params=np.zeros((2, 3)), archive_objectives=np.zeros((2, 4)),

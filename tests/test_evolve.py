@@ -13,8 +13,8 @@ import pytest
 
 import envs
 from mppn_jax import Config, ConfigError, dtlz2, evolve, function_problem, zdt1
-from mppn_jax.knobs import resolve
-from mppn_jax.engine import make_engine
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.runner.engine import make_engine
 
 FTN5 = dict(env="mp_ftn", env_options={"depth": 5}, population_size=8, generations=4, progress=False,
             hidden_sizes=(16,), archive_size=32)
@@ -217,7 +217,7 @@ def test_invalid_field_rejected_with_its_name(field, value):
     ],
 )
 def test_problem_dependent_errors_before_compilation(monkeypatch, changes, field):
-    from mppn_jax.compile import CompileCache
+    from mppn_jax.runner.compile import CompileCache
 
     def no_compile(*a, **k):
         raise AssertionError("compiled before validating")
@@ -287,8 +287,8 @@ def test_cli_help_lists_every_option(capsys):
 def test_true_front_mphv_matches_moocore(depth):
     import moocore
 
-    from mppn_jax.result import true_front_metrics
-    from mppn_jax.rollout import env_problem
+    from mppn_jax.runner.result import true_front_metrics
+    from mppn_jax.rl.rollout import env_problem
 
     env = envs.make("mp_ftn", depth=depth)
     problem = env_problem(env, hidden_sizes=(4,))
@@ -327,7 +327,7 @@ def test_step_flops_grow_linearly_with_horizon():
     # XLA counts a scan body once; the engine adds the T - 1 missing env steps. If it did not,
     # the FLOPs would not depend on T at all. T = 4 and 8 count the step as evolve does
     # (CompileCache.step_flops) on the state's shapes only, one compile each; T = 16 is a run.
-    from mppn_jax.compile import DEFAULT_CACHE
+    from mppn_jax.runner.compile import DEFAULT_CACHE
 
     base = Config(env="mp_cargorobot", population_size=4, generations=2, hidden_sizes=(8,), archive_size=8,
                   progress=False, count_flops=True)

@@ -19,7 +19,8 @@ import pytest
 from pymoo.operators.survival.rank_and_crowding.metrics import calc_crowding_distance
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
-from mppn_jax import Config, ConfigError, algorithms, dtlz2, evolve, selection, sorting
+from mppn_jax import Config, ConfigError, algorithms, dtlz2, evolve
+from mppn_jax.core import selection, sorting
 from mppn_jax.algorithms import RankInputs, mppn
 from mppn_jax.cli import build_parser, config_from_args
 from tests.test_operators import SEL_ACC, SEL_DUP, SEL_G, SEL_PF, SEL_VALID
@@ -149,7 +150,7 @@ def test_a_checkpoint_from_before_the_field_resumes_as_level_sum(tmp_path):
     np.savez(path, **arrays)
     resumed = evolve(Config(**BASE, fill="level_sum"), problem=_problem(), resume=str(path))
     np.testing.assert_array_equal(resumed.population, full.population)
-    from mppn_jax.checkpoint import read_header
+    from mppn_jax.runner.checkpoint import read_header
 
     assert read_header(str(path))["config"]["fill"] == "level_sum"
     with pytest.raises(ConfigError, match="fill"):  # the default would be a different run

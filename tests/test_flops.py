@@ -1,4 +1,4 @@
-"""FLOPs from XLA's cost analysis (paper App. D.7, Table 6; ``mppn_jax.flops``)."""
+"""FLOPs from XLA's cost analysis (paper App. D.7, Table 6; ``mppn_jax.core.flops``)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from mppn_jax import flops
+from mppn_jax.core import flops
 
 X = jnp.ones((8, 64), jnp.float32)
 W = jnp.ones((64, 64), jnp.float32)

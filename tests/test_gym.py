@@ -26,8 +26,8 @@ import pytest
 import envs
 import envs.gym as eg
 from mppn_jax.errors import ConfigError
-from mppn_jax.obs_norm import Normaliser
-from mppn_jax.policy_file import LoadedPolicy, replay
+from mppn_jax.core.obs_norm import Normaliser
+from mppn_jax.tools.policy_file import LoadedPolicy, replay
 
 ALL = tuple(eg.IDS)
 T = 20

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from mppn_jax import Config, evolve, zdt1
-from mppn_jax import checkpoint as ckpt
-from mppn_jax.compile import CHUNK, CompileCache, compiler_options
-from mppn_jax.engine import make_engine
-from mppn_jax.knobs import resolve
+from mppn_jax.runner import checkpoint as ckpt
+from mppn_jax.runner.compile import CHUNK, CompileCache, compiler_options
+from mppn_jax.runner.engine import make_engine
+from mppn_jax.runner.knobs import resolve
 
 LONG = CHUNK + 44  # crosses the chunk length: chunks 1, CHUNK, 43 (or shorter ones on a slow machine)
 SHORT = 7  # with checkpoint_every=3: chunks 1, 2, 3, 1

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from mppn_jax.config import Config
+from mppn_jax.runner.config import Config
 
 # Child processes end to end: runs in CI; `-m "not slow"` skips it locally (docs/performance.md).
 pytestmark = pytest.mark.slow
@@ -91,7 +91,7 @@ def test_a_second_signal_aborts_at_once(tmp_path):
         assert line or proc.poll() is None, "exited before the first signal was reported"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    # Ended at once with one line (mppn_jax/signals.py), not by a clean exit after the results.
+    # Ended at once with one line (mppn_jax/runner/signals.py), not by a clean exit after the results.
     assert proc.returncode == 128 + signal.SIGINT
     assert "SIGINT: aborting at once; the last checkpoint stands" in err and "Traceback" not in err
 
@@ -108,7 +108,7 @@ def test_kill_9_then_resume_is_bitwise_the_uninterrupted_run(tmp_path, env_args,
     time.sleep(delay)
     proc.kill()  # SIGKILL: no handler runs, whatever was being written is cut off
     proc.communicate(timeout=60)
-    from mppn_jax.checkpoint import read_header
+    from mppn_jax.runner.checkpoint import read_header
 
     header = read_header(str(out / "checkpoint.npz"))  # atomic writes: always a whole checkpoint
     done = header["generation"]

@@ -1,4 +1,4 @@
-"""Tests for mppn_jax.metrics (docs/method.md §7; paper §5.1 eq. 9-13, App. D.4 eq. 38-40, D.7).
+"""Tests for mppn_jax.core.metrics (docs/method.md §7; paper §5.1 eq. 9-13, App. D.4 eq. 38-40, D.7).
 
 Expected values come from independent libraries (moocore, pymoo) or are computed by hand in
 the comments; nothing is compared against a stored output of the code under test.
@@ -12,7 +12,7 @@ import moocore
 import numpy as np
 import pytest
 
-from mppn_jax import metrics
+from mppn_jax.core import metrics
 
 # One jitted wrapper per function: each shape compiles once for the whole module.
 hv_jit = jax.jit(metrics.hypervolume)

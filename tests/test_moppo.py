@@ -1,4 +1,4 @@
-"""The MOPPO hybrid, ``algorithm="mppn_moppo"`` (mppn_jax/moppo.py, mppn_jax/ppo.py;
+"""The MOPPO hybrid, ``algorithm="mppn_moppo"`` (mppn_jax/rl/moppo.py, mppn_jax/rl/ppo.py;
 docs/method.md §10).
 
 Oracles: for PPO alone, a hand-written numpy GAE recursion and a hand-computed golden case,
@@ -21,12 +21,13 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 import envs
-from mppn_jax import Config, ConfigError, evolve, moppo, ppo
-from mppn_jax.policy import MLP, make_policy
-from mppn_jax.rollout import make_rollout
+from mppn_jax import Config, ConfigError, evolve
+from mppn_jax.rl import moppo, ppo
+from mppn_jax.rl.policy import MLP, make_policy
+from mppn_jax.rl.rollout import make_rollout
 
 
-# ---- PPO alone (mppn_jax/ppo.py) ------------------------------------------------------------
+# ---- PPO alone (mppn_jax/rl/ppo.py) ------------------------------------------------------------
 def numpy_gae(r, v, last, term, gamma, lam):
     """GAE by the textbook backward loop."""
     adv = np.zeros(len(r))
@@ -310,7 +311,7 @@ def test_bad_values_give_the_one_line_error(field, value):
     ({"env": "zdt1", "obs_norm": False}, "algorithm"),  # no env for PPO to step
 ])
 def test_problem_dependent_errors_before_compiling(monkeypatch, changes, field):
-    from mppn_jax.compile import CompileCache
+    from mppn_jax.runner.compile import CompileCache
 
     def no_compile(*a, **k):
         raise AssertionError("compiled before validating")

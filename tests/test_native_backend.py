@@ -19,7 +19,7 @@ import envs
 from mppn_jax import Config, evolve
 from envs.mujoco_base import brax_asset
 from envs.mujoco_native import _slice
-from mppn_jax.config import ConfigError
+from mppn_jax.runner.config import ConfigError
 
 ENV = "mp_halfcheetah"  # contacts, a truncated solver (4 iterations): the warm start matters
 

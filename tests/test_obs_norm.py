@@ -15,10 +15,11 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 import envs
-from mppn_jax import Config, ConfigError, evolve, obs_norm, zdt1
-from mppn_jax.knobs import resolve
-from mppn_jax.compile import DEFAULT_CACHE, CompileCache
-from mppn_jax.policy import make_policy
+from mppn_jax import Config, ConfigError, evolve, zdt1
+from mppn_jax.core import obs_norm
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.runner.compile import DEFAULT_CACHE, CompileCache
+from mppn_jax.rl.policy import make_policy
 
 # Revision 2's settings (before observation normalisation and the rank fill key): what the digests below ran.
 PAPER = dict(policy="mlp", obs_norm=False, variation="de", F=0.5, CR=0.9, fill="level_sum")

@@ -21,8 +21,10 @@ import pytest
 from pymoo.operators.survival.rank_and_crowding.metrics import calc_crowding_distance
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
-from mppn_jax import algorithms, de, negotiation, selection, sorting
-from mppn_jax.negotiation import NegotiationState
+from mppn_jax import algorithms
+from mppn_jax.variation import de
+from mppn_jax.core import negotiation, selection, sorting
+from mppn_jax.core.negotiation import NegotiationState
 from mppn_jax.algorithms import RankInputs
 
 # ------------------------------------------------------------------------------------------

@@ -18,13 +18,14 @@ import numpy as np
 import pytest
 
 import mppn_jax
-from mppn_jax import cli, obs_norm
-from mppn_jax.build import build_problem, make_env
-from mppn_jax.config import Config, ConfigError
-from mppn_jax.policy import make_policy
-from mppn_jax.policy_file import evaluation_key, find_generation, load_policy, replay, trace
+from mppn_jax import cli
+from mppn_jax.core import obs_norm
+from mppn_jax.runner.build import build_problem, make_env
+from mppn_jax.runner.config import Config, ConfigError
+from mppn_jax.rl.policy import make_policy
+from mppn_jax.tools.policy_file import evaluation_key, find_generation, load_policy, replay, trace
 
-pick_mod = importlib.import_module("mppn_jax.pick")  # the module (mppn_jax.pick is also the function)
+pick_mod = importlib.import_module("mppn_jax.tools.pick")  # the module (mppn_jax.pick is also the function)
 
 
 @pytest.fixture(scope="module")

@@ -16,11 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mppn_jax import Config, ConfigError, dtlz2, evolve, negotiation
+from mppn_jax import Config, ConfigError, dtlz2, evolve
+from mppn_jax.core import negotiation
 from mppn_jax.cli import build_parser, config_from_args
-from mppn_jax.engine import make_engine
-from mppn_jax.knobs import resolve
-from mppn_jax.numerics import normalise
+from mppn_jax.runner.engine import make_engine
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.core.numerics import normalise
 
 RULES = {"ratchet": (0, "max"), "expire": (2, "max"), "ceiling": (0, "init")}
 
@@ -211,7 +212,7 @@ def test_a_checkpoint_from_before_the_fields_resumes_as_the_ratchet(tmp_path):
     for leaf in ("base", "relaxed", "clock", "initial_ref"):
         del arrays[f"state/.negotiation.{leaf}"]
     np.savez(path, **arrays)
-    from mppn_jax.checkpoint import read_header
+    from mppn_jax.runner.checkpoint import read_header
 
     assert read_header(str(path))["config"]["relaxation"] == "ratchet"
     resumed = evolve(Config(**BASE, **old), problem=_problem(), resume=str(path))

@@ -24,14 +24,15 @@ import pytest
 import envs
 from envs.mujoco_base import physics_from_mujoco
 from envs import gl
-from mppn_jax import captions, cli
-from mppn_jax.build import make_env
-from mppn_jax.config import Config, ConfigError
-from mppn_jax.pick import Member, RunData
-from mppn_jax.policy import make_policy
-from mppn_jax.policy_file import replay, save_policy, trace
+from mppn_jax import cli
+from mppn_jax.tools import captions
+from mppn_jax.runner.build import make_env
+from mppn_jax.runner.config import Config, ConfigError
+from mppn_jax.tools.pick import Member, RunData
+from mppn_jax.rl.policy import make_policy
+from mppn_jax.tools.policy_file import replay, save_policy, trace
 
-render_mod = importlib.import_module("mppn_jax.render")  # the module (mppn_jax.render is the function)
+render_mod = importlib.import_module("mppn_jax.tools.render")  # the module (mppn_jax.render is the function)
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 T, STEPS, STRIDE, W, H = 30, 30, 3, 96, 72
 EPISODE, SEED = 1, 3  # episode 1 of `replay --seed 3`: checks the episode key, not just the first

@@ -26,8 +26,9 @@ import numpy as np
 import pytest
 
 import mppn_jax
-from mppn_jax import cli, report
-from mppn_jax.config import Config
+from mppn_jax import cli
+from mppn_jax.tools import report
+from mppn_jax.runner.config import Config
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -317,7 +318,7 @@ def test_cli_report_rewrites_the_page(page, tmp_path, capsys):
 
 def test_the_mphv_peak_is_found_and_a_decay_is_one_summary_line():
     from mppn_jax.cli import decay_line
-    from mppn_jax.result import mphv_peak
+    from mppn_jax.runner.result import mphv_peak
 
     assert mphv_peak([0.2, 0.74, 0.6, 0.5]) == {"mphv_peak": 0.74, "mphv_peak_generation": 2,
                                                  "mphv_final_over_peak": 0.5 / 0.74}

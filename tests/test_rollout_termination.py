@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from envs.base import Env, ObjectiveSpec, State
-from mppn_jax import obs_norm
-from mppn_jax.policy import make_policy
-from mppn_jax.rollout import env_problem, make_rollout
+from mppn_jax.core import obs_norm
+from mppn_jax.rl.policy import make_policy
+from mppn_jax.rl.rollout import env_problem, make_rollout
 
 HORIZON = 10
 END = 4  # the episode terminates after this many steps

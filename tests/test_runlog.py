@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from mppn_jax import Config, ConfigError, evolve, zdt1
-from mppn_jax import runlog
-from mppn_jax.compile import CompileCache
+from mppn_jax.runner import runlog
+from mppn_jax.runner.compile import CompileCache
 
 BASE = dict(env="zdt1", population_size=8, archive_size=16, progress=False, seed=5)
 G = 9

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from mppn_jax import Config, dtlz2, evolve, function_problem
-from mppn_jax.knobs import resolve
-from mppn_jax.engine import make_engine
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.runner.engine import make_engine
 from mppn_jax import algorithms
 
 PARTITION = ((0, 1), (2, 3))

@@ -1,9 +1,9 @@
-"""Ctrl-C and SIGTERM at every phase of a real ``python -m mppn_jax run`` (mppn_jax/signals.py):
+"""Ctrl-C and SIGTERM at every phase of a real ``python -m mppn_jax run`` (mppn_jax/runner/signals.py):
 importing, compiling the initial population, compiling the generation step, the first chunk,
 a second signal, writing the results. Each ends with exit 130 / 143, a line naming the signal
 and no traceback or crash; an interrupted start leaves no ``--out`` folder behind.
 
-Before mppn_jax/signals.py a signal during the generation step's compile was answered only when
+Before mppn_jax/runner/signals.py a signal during the generation step's compile was answered only when
 the compile finished (seconds later), left an empty ``--out`` behind, and could crash the
 interpreter on its way out (rc 139 in the report that found it).
 """

@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from mppn_jax import metrics, zdt1
-from mppn_jax.problems import zdt1_front_hv
+from mppn_jax import zdt1
+from mppn_jax.core import metrics
+from mppn_jax.core.problems import zdt1_front_hv
 
 REF = 1.1
 
@@ -71,7 +72,7 @@ def test_the_sampled_front_alone_is_low_by_the_staircase():
 
 
 def test_evolve_true_front_metrics_use_the_exact_hv():
-    from mppn_jax.result import true_front_metrics
+    from mppn_jax.runner.result import true_front_metrics
 
     problem = zdt1(num_params=5)
     got = true_front_metrics(problem, np.array([1.0]))

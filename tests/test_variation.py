@@ -13,8 +13,8 @@ from pymoo.operators.mutation.pm import mut_pm
 
 from mppn_jax import Config, ConfigError, evolve, zdt1
 from mppn_jax import variation as var
-from mppn_jax.knobs import resolve
-from mppn_jax.engine import make_engine
+from mppn_jax.runner.knobs import resolve
+from mppn_jax.runner.engine import make_engine
 
 
 class _Replay:

@@ -26,8 +26,8 @@ from typing import Callable, NamedTuple, Tuple
 import jax
 import jax.numpy as jnp
 
-from mppn_jax import negotiation, sorting
-from mppn_jax.negotiation import NegotiationState
+from mppn_jax.core import negotiation, sorting
+from mppn_jax.core.negotiation import NegotiationState
 
 
 class RankInputs(NamedTuple):

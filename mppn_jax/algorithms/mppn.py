@@ -22,7 +22,7 @@ from types import MappingProxyType
 import jax
 import jax.numpy as jnp
 
-from mppn_jax import sorting
+from mppn_jax.core import sorting
 from mppn_jax.algorithms.base import Algorithm, RankInputs, epsilon_accepts, mp_front, negotiate_epsilon, summed_ranks
 
 FILLS = ("rank", "level_sum", "crowding")

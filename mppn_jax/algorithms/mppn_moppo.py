@@ -2,7 +2,7 @@
 
 ``mppn``'s ranking (with the run's fill key, ``Config.fill``) and negotiation, plus a PPO
 refinement of a subset of the DE offspring before they are evaluated (``policy_gradient=True``;
-the engine runs it through ``mppn_jax.moppo``, configured by ``Config``'s ``moppo_*`` and
+the engine runs it through ``mppn_jax.rl.moppo``, configured by ``Config``'s ``moppo_*`` and
 ``ppo_*`` fields).
 """
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mppn_jax import sorting
+from mppn_jax.core import sorting
 from mppn_jax.algorithms.base import Algorithm, RankInputs, accept_all, keep_epsilon, mp_front
 
 

@@ -1,0 +1,442 @@
+"""Proximal policy optimisation of evolved policies, batched over members: the gradient half of
+the MOPPO hybrid (paper App. D.5, Alg. 3 lines 6–9). What it optimises and why (the clipped
+surrogate with GAE and a value baseline on each member's scalarised reward, μ = the evolved
+network's own action, log σ and the critic as per-refinement state, episode segments, the
+1 − γ reward scale) is docs/method.md §10.
+
+Everything is pure and fixed-shape; ``make_ppo(...)`` returns the functions, and the caller
+jits (the engine calls ``refine`` inside its jitted generation step: no host round trip).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Dict, NamedTuple, Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from mppn_jax.core import obs_norm as obs_norm_lib
+from mppn_jax.rl.policy import MLP, Policy
+from mppn_jax.rl.rollout import map_members
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+ADAM_EPS = 1e-5  # the PPO implementations' (baselines, CleanRL) Adam ε
+ADV_EPS = 1e-8
+MAX_LOG_RATIO = 20.0  # log π/π_old is clipped here first: exp() must stay finite on any input
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOStatic:
+    """PPO's sizes (static: they set array shapes and loop lengths).
+
+    Attributes:
+        members: S, members refined per call (vmapped).
+        envs: episodes each member runs side by side.
+        horizon: steps per segment (one rollout before each update).
+        iterations: segments (and updates) per call.
+        epochs: passes over a segment's data per update.
+        minibatches: minibatches per epoch (they divide ``envs × horizon``).
+        episode_horizon: T, the evaluation's episode length.
+        value_hidden: the critic's hidden widths.
+    """
+
+    members: int
+    envs: int
+    horizon: int
+    iterations: int
+    epochs: int
+    minibatches: int
+    episode_horizon: int
+    value_hidden: Tuple[int, ...] = (64, 64)
+
+    @property
+    def steps_per_call(self) -> int:
+        """Env steps one ``refine`` call takes: ``members × iterations × envs × horizon``."""
+        return self.members * self.iterations * self.envs * self.horizon
+
+
+@struct.dataclass
+class PPOParams:
+    """PPO's numeric knobs (pytree leaves: sweeping them never recompiles)."""
+
+    learning_rate: jax.Array
+    clip: jax.Array  # c of the clipped surrogate
+    gamma: jax.Array
+    lam: jax.Array  # GAE λ
+    max_grad_norm: jax.Array
+    value_coef: jax.Array
+    entropy_coef: jax.Array
+    init_log_std: jax.Array
+
+
+class Learner(NamedTuple):
+    """What PPO optimises for one member: θ (the genome), log σ and the critic."""
+
+    theta: jax.Array  # (D,)
+    log_std: jax.Array  # (A,) (unused by a discrete head)
+    value: Any  # the critic's flax parameters
+
+
+class TrainState(NamedTuple):
+    learner: Learner
+    opt_state: Any
+
+
+class Batch(NamedTuple):
+    """One member's transitions, flat (B = envs × horizon)."""
+
+    obs: jax.Array  # (B, O) normalised policy inputs
+    action: jax.Array  # (B, A) float, or (B,) int32
+    logp: jax.Array  # (B,) log-probability under the policy that acted
+    advantage: jax.Array  # (B,)
+    ret: jax.Array  # (B,) value targets
+    weight: jax.Array  # (B,) 1 for a step of a live episode with finite numbers, else 0
+
+
+class Step(NamedTuple):
+    """One env step of a segment (per row; leading axis T after the scan)."""
+
+    obs: jax.Array
+    action: jax.Array
+    logp: jax.Array
+    reward: jax.Array  # (M,) the env's per-step objective terms
+    alive: jax.Array  # the episode had not ended before this step
+    terminal: jax.Array  # it ended with this step
+
+
+def gae(reward, value, last_value, terminal, gamma, lam):
+    """Generalised advantage estimation over one segment, by the backward recursion
+    ``δ_t = r_t + γ (1 − d_t) V_{t+1} − V_t``, ``A_t = δ_t + γ λ (1 − d_t) A_{t+1}``.
+
+    Args:
+        reward: ``(T,)`` rewards.
+        value: ``(T,)`` V(s_t).
+        last_value: ``()`` V of the state after the last step (the bootstrap of a truncated
+            segment).
+        terminal: ``(T,)`` 1 where the episode ended with step t (no bootstrap across it).
+        gamma, lam: discount and GAE λ.
+
+    Returns:
+        ``(advantages (T,), returns (T,))``, returns = advantages + values.
+    """
+    next_value = jnp.concatenate([value[1:], jnp.reshape(last_value, (1,))])
+    nonterminal = 1.0 - terminal
+    delta = reward + gamma * nonterminal * next_value - value
+
+    def back(acc, x):
+        d, nt = x
+        acc = d + gamma * lam * nt * acc
+        return acc, acc
+
+    _, adv = jax.lax.scan(back, jnp.zeros((), delta.dtype), (delta, nonterminal), reverse=True)
+    return adv, adv + value
+
+
+class Head(NamedTuple):
+    """The stochastic policy around θ (module docstring)."""
+
+    out: Any  # (theta, obs) -> distribution parameters: action mean (A,) or logits (n,)
+    log_prob: Any  # (out, log_std, action) -> ()
+    entropy: Any  # (out, log_std) -> ()
+    sample: Any  # (key, out, log_std) -> action
+
+
+def make_head(policy: Policy, action_size: int, discrete: bool) -> Head:
+    """The Gaussian (continuous) or categorical (discrete) head on ``policy``'s network."""
+
+    def out(theta, obs):
+        raw = policy.apply_raw(policy.prepare(theta), obs)
+        return raw if discrete else jnp.tanh(raw)
+
+    if discrete:
+        def log_prob(o, log_std, action):
+            return jax.nn.log_softmax(o)[action]
+
+        def entropy(o, log_std):
+            logp = jax.nn.log_softmax(o)
+            return -jnp.sum(jnp.exp(logp) * logp)
+
+        def sample(key, o, log_std):
+            return jax.random.categorical(key, o).astype(jnp.int32)
+    else:
+        def log_prob(o, log_std, action):
+            z = (action - o) * jnp.exp(-log_std)
+            return -0.5 * jnp.sum(z * z) - jnp.sum(log_std) - 0.5 * action_size * LOG_2PI
+
+        def entropy(o, log_std):
+            return jnp.sum(log_std) + 0.5 * action_size * (1.0 + LOG_2PI)
+
+        def sample(key, o, log_std):
+            return o + jnp.exp(log_std) * jax.random.normal(key, o.shape, o.dtype)
+
+    return Head(out, log_prob, entropy, sample)
+
+
+def optimizer(hp: PPOParams) -> optax.GradientTransformation:
+    """Adam behind a global-norm clip of the whole gradient (θ, log σ and the critic together)."""
+    return optax.chain(optax.clip_by_global_norm(hp.max_grad_norm), optax.adam(hp.learning_rate, eps=ADAM_EPS))
+
+
+def _masked_mean(x, weight):
+    # where, not weight * x: a masked entry must not reach the sum even if it is not finite.
+    return jnp.sum(jnp.where(weight > 0, x, 0.0)) / jnp.maximum(jnp.sum(weight), 1.0)
+
+
+def make_loss(head: Head, value_fn):
+    """``loss(learner, batch, hp) -> (scalar, aux)``: the negated clipped surrogate plus
+    ``value_coef`` × the critic's squared error minus ``entropy_coef`` × the entropy, each a
+    mean over the batch's live steps; advantages are standardised over the batch first."""
+
+    def loss(learner: Learner, batch: Batch, hp: PPOParams):
+        w = batch.weight
+        out = jax.vmap(head.out, (None, 0))(learner.theta, batch.obs)
+        logp = jax.vmap(head.log_prob, (0, None, 0))(out, learner.log_std, batch.action)  # (B,)
+        adv_mean = _masked_mean(batch.advantage, w)
+        adv_std = jnp.sqrt(_masked_mean((batch.advantage - adv_mean) ** 2, w))
+        adv = (batch.advantage - adv_mean) / (adv_std + ADV_EPS)
+        log_ratio = jnp.clip(logp - batch.logp, -MAX_LOG_RATIO, MAX_LOG_RATIO)
+        ratio = jnp.exp(log_ratio)
+        surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - hp.clip, 1.0 + hp.clip) * adv)
+        policy_loss = -_masked_mean(surrogate, w)
+        v = jax.vmap(value_fn, (None, 0))(learner.value, batch.obs)
+        value_loss = 0.5 * _masked_mean((v - batch.ret) ** 2, w)
+        entropy = _masked_mean(jax.vmap(head.entropy, (0, None))(out, learner.log_std), w)
+        total = policy_loss + hp.value_coef * value_loss - hp.entropy_coef * entropy
+        aux = {
+            "policy_loss": policy_loss,
+            "value_loss": value_loss,
+            "entropy": entropy,
+            "approx_kl": _masked_mean(ratio - 1.0 - log_ratio, w),
+            "clip_fraction": _masked_mean((jnp.abs(ratio - 1.0) > hp.clip).astype(ratio.dtype), w),
+        }
+        return total, aux
+
+    return loss
+
+
+class PPO(NamedTuple):
+    """The pure functions ``make_ppo`` builds."""
+
+    init: Any  # (key, theta (D,), hp) -> TrainState
+    loss: Any  # (learner, batch, hp) -> (loss, aux)
+    update: Any  # (train_state, batch, key, hp) -> (train_state, aux)
+    refine: Any  # (key, thetas (S, D), weights (S, M), norm, hp) -> (thetas (S, D), info)
+    head: Head
+    value: Any  # (critic params, obs) -> ()
+
+
+def make_ppo(env, policy: Policy, static: PPOStatic, obs_size: Optional[int] = None) -> PPO:
+    """Build PPO for ``env`` and ``policy``.
+
+    Args:
+        env: an ``envs.Env`` (its ``step`` and per-step ``reward``).
+        policy: the flat-parameter policy the population evolves.
+        static: sizes.
+        obs_size: the observation size (default ``env.observation_size``).
+
+    Returns:
+        A ``PPO`` of pure functions (module docstring).
+    """
+    obs_size = int(obs_size or env.observation_size)
+    discrete = env.num_actions is not None
+    action_size = 1 if discrete else int(env.action_size)
+    head = make_head(policy, action_size, discrete)
+    critic = MLP(tuple(static.value_hidden), 1, "tanh")
+    mean_objectives = env.aggregation == "mean"
+    s, e, t = static.members, static.envs, static.horizon
+    rows = s * e
+    b = e * t
+    mb = b // static.minibatches
+
+    def value_fn(params, obs):
+        return critic.apply(params, obs)[0]
+
+    loss = make_loss(head, value_fn)
+
+    def init(key, theta, hp: PPOParams) -> TrainState:
+        value = critic.init(key, jnp.zeros((obs_size,), theta.dtype))
+        # The critic's output layer starts at zero (V ≡ 0): a random critic's differences
+        # γ V(s') − V(s) are O(1) and would swamp the rewards' O(1 − γ) advantages in the first
+        # rounds (measured on MP-CargoRobot: PPO then drove some members' speed to 0 whatever
+        # their weights). With V ≡ 0 the first advantages are the discounted rewards themselves.
+        layers = dict(value["params"])
+        last = f"Dense_{len(static.value_hidden)}"
+        layers[last] = jax.tree_util.tree_map(jnp.zeros_like, layers[last])
+        value = {**value, "params": layers}
+        learner = Learner(theta, jnp.full((action_size,), hp.init_log_std, theta.dtype), value)
+        return TrainState(learner, optimizer(hp).init(learner))
+
+    def update(ts: TrainState, batch: Batch, key, hp: PPOParams):
+        """``epochs`` passes of ``minibatches`` Adam steps over one member's batch."""
+        tx = optimizer(hp)
+
+        def epoch(ts, k):
+            perm = jax.random.permutation(k, b).reshape(static.minibatches, mb)
+
+            def minibatch(ts, idx):
+                sub = jax.tree_util.tree_map(lambda x: x[idx], batch)
+                (_, aux), grads = jax.value_and_grad(loss, has_aux=True)(ts.learner, sub, hp)
+                updates, opt_state = tx.update(grads, ts.opt_state, ts.learner)
+                return TrainState(optax.apply_updates(ts.learner, updates), opt_state), aux
+
+            return jax.lax.scan(minibatch, ts, perm)
+
+        ts, aux = jax.lax.scan(epoch, ts, jax.random.split(key, static.epochs))
+        return ts, jax.tree_util.tree_map(lambda x: x[-1, -1], aux)  # the last minibatch's
+
+    def segment(theta, log_std, state, reset, key, norm=None):
+        """One row: restart the episode if asked, then ``horizon`` steps of the stochastic policy."""
+        k_reset, k_steps = jax.random.split(key)
+        fresh = env.reset(k_reset)
+        state = jax.tree_util.tree_map(lambda a, o: jnp.where(reset, a, o), fresh, state)
+        params = policy.prepare(theta)
+
+        def inputs(obs):
+            return obs if norm is None else obs_norm_lib.apply(norm, obs)
+
+        def body(carry, k):
+            state, count = carry
+            x = inputs(state.obs)
+            o = policy.apply_raw(params, x)
+            o = o if discrete else jnp.tanh(o)
+            a = head.sample(k, o, log_std)
+            logp = head.log_prob(o, log_std, a)
+            alive = 1.0 - state.done
+            new = env.step(state, a)
+            step = Step(x, a, logp, new.reward, alive, alive * new.done)
+            return (new, count + 1), step
+
+        (state, count), traj = jax.lax.scan(body, (state, jnp.int32(0)), jax.random.split(k_steps, t))
+        return state, traj, inputs(state.obs), count
+
+    def refine(key, thetas, weights, norm: Optional[obs_norm_lib.Normaliser], hp: PPOParams):
+        """Refine ``S`` members, each on its own scalarised reward.
+
+        Args:
+            key: PRNG key.
+            thetas: ``(S, D)`` the members' parameters.
+            weights: ``(S, M)`` each member's weight per objective, already divided by the
+                objective's ``high − low`` (normalised units) and 0 outside the chosen party.
+            norm: the generation's frozen normaliser (one ``(O,)`` pair), or ``None``.
+            hp: knobs.
+
+        Returns:
+            ``(thetas (S, D), info)``: the refined parameters (a member whose update went
+            non-finite keeps its θ) and ``info``: ``reward`` ``(iterations, S)``, each
+            segment's mean scalarised per-step reward in normalised units (before the
+            update that follows it), ``steps`` (env steps taken, int32), ``approx_kl``,
+            ``clip_fraction`` ``(iterations, S)`` of each update's last minibatch.
+        """
+        k_init, k_iter = jax.random.split(key)
+        ts = jax.vmap(init, (0, 0, None))(jax.random.split(k_init, s), thetas, hp)
+        template = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+        env0 = jax.tree_util.tree_map(lambda x: jnp.zeros((rows,) + x.shape, x.dtype), template)
+        t0 = jnp.full((rows,), static.episode_horizon, jnp.int32)  # every row resets first
+        norm_rows = () if norm is None else (obs_norm_lib.Normaliser(
+            *(jnp.broadcast_to(x, (rows,) + x.shape) for x in norm)),)
+        reward_scale = jnp.where(mean_objectives, 1.0 - hp.gamma, 1.0)
+
+        def iteration(carry, key):
+            ts, env_state, t_count = carry
+            k_roll, k_upd = jax.random.split(key)
+            reset = (t_count + t > static.episode_horizon) | (env_state.done > 0.5)
+            theta_rows = jnp.repeat(ts.learner.theta, e, axis=0)  # (R, D)
+            log_std_rows = jnp.repeat(ts.learner.log_std, e, axis=0)  # (R, A)
+            env_state, traj, last_obs, count = map_members(
+                env, segment, rows, theta_rows, log_std_rows, env_state, reset, jax.random.split(k_roll, rows),
+                *norm_rows)
+            t_count = jnp.where(reset, 0, t_count) + t
+            traj = jax.tree_util.tree_map(lambda x: x.reshape((s, e) + x.shape[1:]), traj)  # (S, E, T, ...)
+            last_obs = last_obs.reshape(s, e, -1)
+            finite = lambda x: jnp.all(jnp.isfinite(x.reshape(x.shape[:3] + (-1,))), axis=-1)  # noqa: E731
+            ok = (traj.alive > 0) & finite(traj.obs) & finite(traj.reward) & jnp.isfinite(traj.logp)  # (S, E, T)
+            obs = jnp.where(ok[..., None], traj.obs, 0.0)
+            action = jnp.where(ok[..., None] if traj.action.ndim == 4 else ok, traj.action, 0)
+            logp = jnp.where(ok, traj.logp, 0.0)
+            scalar = jnp.einsum("setm,sm->set", jnp.where(ok[..., None], traj.reward, 0.0), weights)  # (S, E, T)
+            last_obs = jnp.where(jnp.all(jnp.isfinite(last_obs), -1, keepdims=True), last_obs, 0.0)
+            v = jax.vmap(lambda p, x: jax.vmap(jax.vmap(value_fn, (None, 0)), (None, 0))(p, x))(ts.learner.value, obs)
+            v_last = jax.vmap(lambda p, x: jax.vmap(value_fn, (None, 0))(p, x))(ts.learner.value, last_obs)  # (S, E)
+            adv, ret = jax.vmap(jax.vmap(gae, (0, 0, 0, 0, None, None)), (0, 0, 0, 0, None, None))(
+                reward_scale * scalar, v, v_last, traj.terminal, hp.gamma, hp.lam)
+            flat = lambda x: x.reshape((s, b) + x.shape[3:])  # noqa: E731
+            batch = Batch(flat(obs), flat(action), flat(logp), flat(jnp.where(ok, adv, 0.0)),
+                          flat(jnp.where(ok, ret, 0.0)), flat(ok.astype(obs.dtype)))
+            ts, aux = jax.vmap(update, (0, 0, 0, None))(ts, batch, jax.random.split(k_upd, s), hp)
+            okf = ok.astype(scalar.dtype)
+            mean_reward = jnp.sum(scalar * okf, axis=(1, 2)) / jnp.maximum(jnp.sum(okf, axis=(1, 2)), 1.0)  # (S,)
+            info = {"reward": mean_reward, "steps": jnp.sum(count), "approx_kl": aux["approx_kl"],
+                    "clip_fraction": aux["clip_fraction"]}
+            return (ts, env_state, t_count), info
+
+        (ts, _, _), info = jax.lax.scan(iteration, (ts, env0, t0), jax.random.split(k_iter, static.iterations))
+        new = ts.learner.theta
+        keep = jnp.all(jnp.isfinite(new), axis=1, keepdims=True)
+        info["steps"] = jnp.sum(info["steps"])
+        return jnp.where(keep, new, thetas), info
+
+    return PPO(init=init, loss=loss, update=update, refine=refine, head=head, value=value_fn)
+
+
+def simplex_weights(dim: int, count: int) -> np.ndarray:
+    """``count`` weight vectors spread over the ``dim``-simplex (rows sum to 1), deterministic.
+
+    The Das–Dennis lattice with the fewest divisions h that gives at least ``count`` points;
+    with more points than ``count``, the vertices first, then greedily the point farthest from
+    those chosen (ties by lattice order). ``dim = 2`` gives ``count`` evenly spaced weights
+    from (0, 1) to (1, 0); ``count = 1`` gives the centre.
+
+    Returns:
+        ``(count, dim)`` float32.
+    """
+    if dim == 1:
+        return np.ones((count, 1), np.float32)
+    if count == 1:
+        return np.full((1, dim), 1.0 / dim, np.float32)
+    h = 1
+    while _lattice_size(dim, h) < count:
+        h += 1
+    pts = np.array(_compositions(dim, h), np.float64) / h  # (P, dim)
+    if len(pts) == count:
+        return pts.astype(np.float32)
+    chosen = [int(i) for i in np.flatnonzero(np.isclose(pts.max(axis=1), 1.0))][:count]  # the vertices
+    while len(chosen) < count:
+        d = np.min(np.linalg.norm(pts[:, None, :] - pts[None, chosen, :], axis=-1), axis=1)
+        d[chosen] = -1.0
+        chosen.append(int(np.argmax(d)))
+    return pts[chosen].astype(np.float32)
+
+
+def _lattice_size(dim: int, h: int) -> int:
+    from math import comb
+
+    return comb(h + dim - 1, dim - 1)
+
+
+def _compositions(dim: int, h: int):
+    """Every ``dim``-tuple of non-negative integers summing to ``h``, last entry varying first
+    in reverse (so ``dim = 2`` runs (0, h), (1, h − 1), ..., (h, 0))."""
+    if dim == 1:
+        return [(h,)]
+    return [(i,) + rest for i in range(h + 1) for rest in _compositions(dim - 1, h - i)]
+
+
+def party_weight_table(partition, count: int) -> np.ndarray:
+    """``(K, count, M)``: for party k, ``count`` weight vectors over its objectives
+    (``simplex_weights``), zero on every other objective."""
+    m = 1 + max(i for p in partition for i in p)
+    table = np.zeros((len(partition), count, m), np.float32)
+    for k, party in enumerate(partition):
+        table[k][:, list(party)] = simplex_weights(len(party), count)
+    return table
+
+
+def info_means(info: Dict[str, jax.Array]) -> Dict[str, jax.Array]:
+    """Per-call scalars of ``refine``'s info: the members' mean reward in the first and the last
+    segment, and the env steps."""
+    return {"ppo_reward_first": jnp.mean(info["reward"][0]), "ppo_reward_last": jnp.mean(info["reward"][-1]),
+            "ppo_env_steps": info["steps"]}

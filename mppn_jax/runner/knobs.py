@@ -1,0 +1,255 @@
+"""Static structure and numeric knobs of a run, resolved from a ``Config`` and a problem.
+
+``resolve(config, problem)`` checks the config against the problem and splits it into
+*static structure* (``StaticConfig``: sizes, algorithm, partition — hashable, closed over by the
+jitted step) and *numeric knobs* (``Knobs``: pytree leaves passed as arguments, so sweeping a
+knob never recompiles). The knobs are two tables: the algorithm's parameters
+(``AlgorithmParams``: F, CR, the ε schedule, τ, metric weights) and the problem's tables
+(``ProblemTables``: normalisation range, thresholds, fixed references, parameter box), and,
+for the MOPPO hybrid only, PPO's (``ppo.PPOParams``: learning rate, clip, γ, λ, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mppn_jax import algorithms
+from mppn_jax.algorithms import Algorithm
+from mppn_jax.rl.moppo import MoppoStatic
+from mppn_jax.rl.ppo import PPOParams, PPOStatic
+from mppn_jax.runner.config import SBX_DEFAULT_BOX, Config, _fail
+
+
+@dataclasses.dataclass(frozen=True)
+class StaticConfig:
+    """Hashable structure the jitted generation step closes over."""
+
+    algorithm: Algorithm
+    population_size: int
+    num_params: int
+    num_objectives: int
+    partition: Tuple[Tuple[int, ...], ...]
+    archive_size: int
+    duplicate_tol: float
+    clip: bool
+    variation: str = "de"
+    obs_norm: bool = False
+    observation_size: int = 0
+    moppo: Optional[MoppoStatic] = None  # the MOPPO hybrid's structure (docs/method.md §10), else None
+
+
+@struct.dataclass
+class AlgorithmParams:
+    """The algorithm's numeric parameters (variation, negotiation, metric weights)."""
+
+    F: jax.Array
+    CR: jax.Array
+    sigma: jax.Array
+    sbx_eta: jax.Array
+    sbx_prob: jax.Array
+    pm_eta: jax.Array
+    pm_prob: jax.Array
+    delta_epsilon: jax.Array
+    epsilon_min: jax.Array  # (K,)
+    epsilon_max: jax.Array  # (K,)
+    tau: jax.Array
+    relax_window: jax.Array  # scalar int32: W generations a relaxation lasts; 0 = until rule 1
+    relax_cap: jax.Array  # (K,) the most a relaxation raises ε to
+    weights: jax.Array  # (K,) MPHV / MPSP weights
+    jain_alpha: jax.Array
+
+
+@struct.dataclass
+class ProblemTables:
+    """Per-objective and per-parameter tables of the problem, in the run's units."""
+
+    low: jax.Array  # (M,) normalisation range
+    high: jax.Array  # (M,)
+    thresholds: jax.Array  # (M,) normalised safety thresholds; -inf on efficiency objectives
+    ref_fixed: jax.Array  # (M,) bool: the party's reference is a fixed target
+    ref_values: jax.Array  # (M,) normalised fixed reference
+    ref_initial: jax.Array  # (M,) bool: the party's reference is the initial population's ideal
+    clip_low: jax.Array  # (D,) or (1,) parameter box
+    clip_high: jax.Array
+
+
+@struct.dataclass
+class Knobs:
+    """Numeric knobs: pytree leaves, so changing them never recompiles."""
+
+    params: AlgorithmParams
+    tables: ProblemTables
+    ppo: Optional[PPOParams] = None  # the MOPPO hybrid only
+
+
+
+def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
+    """Check ``config`` against ``problem`` and split it into static structure and knobs.
+
+    Returns:
+        ``(static, knobs, epsilon_init (K,))``.
+
+    Raises:
+        ConfigError: a per-party field of the wrong length, a reference vector of the wrong
+            size, ε bounds out of order, or ``obs_norm`` on a problem without observations.
+    """
+    if not config.is_resolved:
+        config = config.with_defaults(problem.info.get("recommended"))
+    if config.obs_norm and problem.evaluate_normalised is None:
+        _fail("obs_norm", config.obs_norm, f"false for {problem.name!r}, which has no observations to normalise")
+    k = problem.num_parties
+    m = problem.num_objectives
+    eps_init = config.per_party("epsilon_init", k)
+    eps_min = config.per_party("epsilon_min", k)
+    eps_max = config.per_party("epsilon_max", k)
+    if np.any(eps_min > eps_init):
+        _fail("epsilon_min", config.epsilon_min, f"values <= epsilon_init {eps_init.tolist()}")
+    if np.any(eps_max < eps_init):
+        _fail("epsilon_max", config.epsilon_max, f"values >= epsilon_init {eps_init.tolist()}")
+    refs = config.reference if isinstance(config.reference, tuple) else (config.reference,) * k
+    if len(refs) == 1 and k > 1:
+        refs = refs * k
+    if len(refs) != k:
+        _fail("reference", config.reference, f"'ideal' or exactly {k} entries (one per party)")
+    low = np.asarray(problem.low, np.float32)
+    high = np.asarray(problem.high, np.float32)
+    fixed = np.zeros((m,), bool)
+    initial = np.zeros((m,), bool)
+    values = np.zeros((m,), np.float32)
+    for party, r in zip(problem.partition, refs):
+        if isinstance(r, str):
+            initial[list(party)] = r == "initial"
+            continue
+        if len(r) != len(party):
+            _fail("reference", config.reference, f"party with objectives {list(party)} needs {len(party)} values")
+        idx = list(party)
+        fixed[idx] = True
+        values[idx] = (np.asarray(r, np.float32) - low[idx]) / (high[idx] - low[idx])
+    weights = (
+        np.asarray(config.metric_weights, np.float32)
+        if config.metric_weights is not None
+        else (1.0 - eps_init).astype(np.float32)
+    )
+    safety = [i for party in problem.partition[1:] for i in party]
+    thresholds = np.full((m,), -np.inf, np.float32)
+    if config.constraint_thresholds is None:
+        thresholds[safety] = 0.5
+    else:
+        if len(config.constraint_thresholds) != len(safety):
+            _fail("constraint_thresholds", config.constraint_thresholds,
+                  f"None or exactly {len(safety)} numbers (objectives {safety})")
+        d = np.asarray(config.constraint_thresholds, np.float32)
+        thresholds[safety] = (d - low[safety]) / (high[safety] - low[safety])
+    if config.hard_constraints:
+        # Weights stay 1 − the configured ε_init (the evaluation does not change with the mode).
+        fixed[safety], values[safety], initial[safety] = True, thresholds[safety], False
+        for p in range(1, k):
+            eps_init[p] = eps_min[p] = eps_max[p] = 0.0
+    if weights.shape != (k,):
+        _fail("metric_weights", config.metric_weights, f"None or exactly {k} numbers")
+    tau = config.population_size / 2 if config.tau is None else config.tau
+    if problem.bounds is not None:
+        clip, lo, hi = True, problem.bounds[0], problem.bounds[1]
+    elif config.param_clip is not None:
+        clip, lo, hi = True, np.array([-config.param_clip]), np.array([config.param_clip])
+    elif config.variation == "sbx":
+        clip, lo, hi = True, np.array([-SBX_DEFAULT_BOX]), np.array([SBX_DEFAULT_BOX])
+    else:
+        clip, lo, hi = False, np.zeros((1,)), np.zeros((1,))
+    algorithm = algorithms.with_fill(algorithms.get(config.algorithm), config.fill)
+    if not algorithms.is_builtin(algorithm):  # the package's own are tested
+        algorithms.check_ranking(algorithm, 2 * config.population_size, problem.partition)
+    moppo = _moppo_static(config, problem, algorithm)
+    static = StaticConfig(
+        algorithm=algorithm,
+        population_size=config.population_size,
+        num_params=problem.num_params,
+        num_objectives=m,
+        partition=problem.partition,
+        archive_size=config.archive_size,
+        duplicate_tol=float(config.duplicate_tol),
+        clip=clip,
+        variation=config.variation,
+        obs_norm=bool(config.obs_norm),
+        observation_size=int(problem.observation_size) if config.obs_norm else 0,
+        moppo=moppo,
+    )
+    pm_prob = config.pm_prob if config.pm_prob is not None else min(0.5, 1.0 / problem.num_params)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    params = AlgorithmParams(
+        F=f32(config.F),
+        CR=f32(config.CR),
+        sigma=f32(config.sigma),
+        sbx_eta=f32(config.sbx_eta),
+        sbx_prob=f32(config.sbx_prob),
+        pm_eta=f32(config.pm_eta),
+        pm_prob=f32(pm_prob),
+        delta_epsilon=f32(config.delta_epsilon),
+        epsilon_min=f32(eps_min),
+        epsilon_max=f32(eps_max),
+        tau=f32(tau),
+        relax_window=jnp.asarray(config.relax_window if config.relaxation == "expire" else 0, jnp.int32),
+        relax_cap=f32(eps_init if config.relaxation == "ceiling" else eps_max),
+        weights=f32(weights),
+        jain_alpha=f32(config.jain_alpha),
+    )
+    tables = ProblemTables(
+        low=f32(low),
+        high=f32(high),
+        thresholds=f32(thresholds),
+        ref_fixed=jnp.asarray(fixed),
+        ref_values=f32(values),
+        ref_initial=jnp.asarray(initial),
+        clip_low=f32(lo),
+        clip_high=f32(hi),
+    )
+    ppo = None if moppo is None else PPOParams(
+        learning_rate=f32(config.ppo_learning_rate),
+        clip=f32(config.ppo_clip),
+        gamma=f32(config.ppo_gamma),
+        lam=f32(config.ppo_lambda),
+        max_grad_norm=f32(config.ppo_max_grad_norm),
+        value_coef=f32(config.ppo_value_coef),
+        entropy_coef=f32(config.ppo_entropy_coef),
+        init_log_std=f32(config.ppo_init_log_std),
+    )
+    return static, Knobs(params, tables, ppo), eps_init
+
+
+# PPO's segment length when ``ppo_horizon`` is None: the evaluation's horizon, at most this.
+DEFAULT_PPO_HORIZON = 128
+
+
+def _moppo_static(config: Config, problem, algorithm: Algorithm) -> Optional[MoppoStatic]:
+    """The MOPPO hybrid's static structure for a policy-gradient algorithm, else ``None``.
+
+    Raises:
+        ConfigError: the problem has no env to step, the variation is not DE (the subset rule
+            pairs offspring i with target i), or PPO's sizes do not fit the run.
+    """
+    if not algorithm.policy_gradient:
+        return None
+    if problem.env is None or problem.policy is None:
+        _fail("algorithm", algorithm.name, f"one without policy gradients for {problem.name!r}, which has no env "
+              "for PPO to step (mppn_moppo needs an env problem)")
+    if config.variation != "de":
+        _fail("variation", config.variation, f"'de' with algorithm {algorithm.name!r} (its subset rule pairs "
+              "offspring i with DE target i)")
+    horizon = int(problem.info["horizon"])
+    ppo_horizon = min(horizon, DEFAULT_PPO_HORIZON) if config.ppo_horizon is None else config.ppo_horizon
+    if ppo_horizon > horizon:
+        _fail("ppo_horizon", config.ppo_horizon, f"None or an integer in [1, {horizon}] (the run's horizon)")
+    batch = config.ppo_envs * ppo_horizon
+    if batch % config.ppo_minibatches:
+        _fail("ppo_minibatches", config.ppo_minibatches,
+              f"a divisor of ppo_envs x ppo_horizon = {config.ppo_envs} x {ppo_horizon} = {batch}")
+    ppo = PPOStatic(members=config.moppo_members, envs=config.ppo_envs, horizon=ppo_horizon,
+                    iterations=config.ppo_iterations, epochs=config.ppo_epochs, minibatches=config.ppo_minibatches,
+                    episode_horizon=horizon, value_hidden=tuple(config.hidden_sizes))
+    return MoppoStatic(ppo=ppo, subset=config.moppo_subset, party_choice=config.moppo_party)
