@@ -66,14 +66,11 @@ def base_config(env_name: str, seed: int, args) -> Config:
 def budget(config: Config) -> dict:
     """The run's env steps per evaluation of the population, initial evaluations and PPO steps
     per generation, from the resolved config (the same resolution ``evolve`` makes)."""
-    from mppn_jax.runner.build import resolve_defaults
-    from mppn_jax.runner.compile import DEFAULT_CACHE
-    from mppn_jax.runner.knobs import resolve
+    from mppn_jax import prepare
 
-    config = resolve_defaults(config)
-    problem = DEFAULT_CACHE.problem(config)
-    static, _, _ = resolve(config, problem)
-    per_eval = config.population_size * config.episodes_per_member * int(problem.info["horizon"])
+    run = prepare(config)
+    config, problem, static = run.config, run.problem, run.static
+    per_eval = config.population_size * config.episodes_per_member * int(problem.horizon)
     ppo = 0 if static.moppo is None else static.moppo.ppo.steps_per_call
     return {"per_evaluation": per_eval, "initial_evaluations": 2 if config.obs_norm else 1, "ppo_per_generation": ppo}
 

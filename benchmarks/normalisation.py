@@ -44,7 +44,7 @@ def measure_low(env_name: str, horizon: int, members: int, solver_preset: str = 
     import jax.numpy as jnp
 
     from mppn_jax import Config
-    from mppn_jax.runner.build import build_problem
+    from mppn_jax import build_problem
 
     values = {}
     for policy in ("mlp", "linear"):

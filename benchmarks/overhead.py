@@ -26,10 +26,7 @@ import time
 import jax
 import numpy as np
 
-from mppn_jax import Config, evolve
-from mppn_jax.runner.build import resolve_defaults
-from mppn_jax.runner.compile import DEFAULT_CACHE, compiler_options
-from mppn_jax.runner.knobs import resolve
+from mppn_jax import Config, evolve, prepare
 from mppn_jax.runner.runfiles import versions
 
 NOTE = ("Timed on a shared machine: a background experiment grid keeps its cores busy, so absolute "
@@ -37,13 +34,8 @@ NOTE = ("Timed on a shared machine: a background experiment grid keeps its cores
 
 
 def _setup(config: Config):
-    config = resolve_defaults(config)
-    problem = DEFAULT_CACHE.problem(config)
-    static, knobs, eps = resolve(config, problem)
-    fns = DEFAULT_CACHE.jitted(static, problem)
-    key_init, loop_key = jax.random.split(jax.random.PRNGKey(config.seed))
-    state = DEFAULT_CACHE.compiled("init", fns.init, static, problem, key_init, knobs, eps)(key_init, knobs, eps)
-    return fns, knobs, state, loop_key
+    run = prepare(config)
+    return run, run.knobs, run.init(), run.keys()[1]
 
 
 def _time(fn, repeats):
@@ -57,19 +49,19 @@ def _time(fn, repeats):
 
 def bare_scan(config: Config, repeats: int):
     """Seconds (median) of a jitted ``lax.scan`` over ``config.generations``, and its compile."""
-    fns, knobs, state, loop_key = _setup(config)
+    prepared, knobs, state, loop_key = _setup(config)
 
-    def run(state, loop_key, knobs):
+    def scan(state, loop_key, knobs):
         def body(carry, _):
             state, loop_key = carry
             loop_key, key = jax.random.split(loop_key)
-            state, m = fns.engine.step(state, key, knobs)
+            state, m = prepared.engine.step(state, key, knobs)
             return (state, loop_key), m
 
         return jax.lax.scan(body, (state, loop_key), None, length=config.generations)
 
     t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(state, loop_key, knobs).compile(compiler_options=compiler_options())
+    compiled = prepared.compile(scan, state, loop_key, knobs)
     compile_s = time.perf_counter() - t0
     jax.block_until_ready(compiled(state, loop_key, knobs))  # warm
     run_s, out = _time(lambda: jax.block_until_ready(compiled(state, loop_key, knobs)), repeats)
@@ -78,9 +70,9 @@ def bare_scan(config: Config, repeats: int):
 
 def per_generation_loop(config: Config, repeats: int):
     """The old host loop: the compiled step, a host key split and a ``device_get`` per generation."""
-    fns, knobs, state0, loop_key0 = _setup(config)
+    run, knobs, state0, loop_key0 = _setup(config)
     t0 = time.perf_counter()
-    step = fns.step.lower(state0, loop_key0, knobs).compile(compiler_options=compiler_options())
+    step = run.compile(run.jitted.step, state0, loop_key0, knobs)
     compile_s = time.perf_counter() - t0
 
     def run():

@@ -48,7 +48,7 @@ def run_pymoo(config, seed: int, generations: int, box: float):
     from pymoo.core.problem import Problem
     from pymoo.optimize import minimize
 
-    from mppn_jax.runner.build import build_problem
+    from mppn_jax import build_problem
 
     problem = build_problem(config.replace(obs_norm=False))
     evaluate = jax.jit(problem.evaluate)
@@ -107,7 +107,7 @@ def main(argv=None):
                             "wall_s": time.perf_counter() - t0}
         problem, f_pymoo, evals, pymoo_s = run_pymoo(r.config, seed, args.generations, args.box)
         row["pymoo"] = {"best_forward_speed": float(np.nanmax(f_pymoo[:, fwd])), "hv": normalised_hv(f_pymoo, low, high),
-                        "env_steps": evals * args.horizon, "wall_s": pymoo_s, "policy": problem.info.get("policy"),
+                        "env_steps": evals * args.horizon, "wall_s": pymoo_s, "policy": problem.policy_kind,
                         "obs_norm": False, "box": args.box}
         runs.append(row)
         print(json.dumps({who: {k: row[who][k] for k in ("best_forward_speed", "hv")} for who in args.settings + ["pymoo"]}),

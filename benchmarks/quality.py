@@ -52,7 +52,7 @@ def reevaluate(cell, k: int) -> dict:
 
     import envs
     from mppn_jax import Config
-    from mppn_jax.runner.build import build_problem
+    from mppn_jax import build_problem
     from mppn_jax.core.obs_norm import Normaliser
 
     data = np.load(cell["_npz"], allow_pickle=False)

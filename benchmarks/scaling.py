@@ -163,29 +163,20 @@ def measure_generation(spec):
     import jax
     import numpy as np
 
-    from mppn_jax import Config
+    from mppn_jax import Config, prepare
     from mppn_jax.runner import distributed
-    from mppn_jax.runner.build import resolve_defaults
-    from mppn_jax.runner.compile import DEFAULT_CACHE as cache
-    from mppn_jax.runner.compile import replicated_sharding, uses_devices
-    from mppn_jax.runner.knobs import resolve
     from mppn_jax.runner.runfiles import versions
 
-    config = resolve_defaults(Config(**spec["config"], progress=False))
-    problem = cache.problem(config)
-    static, knobs, eps = resolve(config, problem)
-    fns = cache.jitted(static, problem)
-    key_init, loop_key = jax.random.split(jax.random.PRNGKey(config.seed))
+    run = prepare(Config(**spec["config"], progress=False))
+    knobs = run.knobs
+    key_init, loop_key = run.keys()
     t0 = time.perf_counter()
-    init = cache.compiled("init", fns.init, static, problem, key_init, knobs, eps)
+    init = run.compile_init()
     init_compile_s = time.perf_counter() - t0
-    state = init(key_init, knobs, eps)
-    if uses_devices(problem) > 1:
-        state = jax.device_put(state, replicated_sharding())
-        loop_key = jax.device_put(loop_key, replicated_sharding())
+    state, loop_key = run.place(init(key_init, knobs, run.epsilon_init), loop_key)
     jax.block_until_ready(state)
     t0 = time.perf_counter()
-    chunk = cache.compiled("chunk", fns.chunk, static, problem, state, loop_key, knobs, np.int32(1))
+    chunk = run.compile_chunk(state, loop_key)
     chunk_compile_s = time.perf_counter() - t0
     state, loop_key, buf = chunk(state, loop_key, knobs, np.int32(1))  # warm-up; the processes meet here
     jax.device_get(buf)
@@ -362,11 +353,8 @@ def measure_rollouts(spec):
     import numpy as np
 
     import envs
-    from mppn_jax import Config
-    from mppn_jax.runner.build import resolve_defaults
-    from mppn_jax.runner.compile import DEFAULT_CACHE as cache
+    from mppn_jax import Config, prepare
     from mppn_jax.runner.compile import compiler_options
-    from mppn_jax.runner.knobs import resolve
     from mppn_jax.rl.rollout import env_problem
     from mppn_jax.runner.runfiles import versions
 
@@ -388,15 +376,12 @@ def measure_rollouts(spec):
         compile_s = time.perf_counter() - t0
         f(key, params).block_until_ready()
         rollouts[str(n)] = {"seconds": best(lambda: f(key, params), spec["reps"]), "compile_s": compile_s}
-    config = resolve_defaults(Config(env=spec["env"], env_options={"backend": "mjx"},
-                                     population_size=spec["population_size"], horizon=1, progress=False))
-    p = cache.problem(config)
-    static, knobs, eps = resolve(config, p)
-    fns = cache.jitted(static, p)
-    k0, lk = jax.random.split(jax.random.PRNGKey(0))
-    state = cache.compiled("init", fns.init, static, p, k0, knobs, eps)(k0, knobs, eps)
+    prepared = prepare(Config(env=spec["env"], env_options={"backend": "mjx"},
+                              population_size=spec["population_size"], horizon=1, progress=False))
+    knobs = prepared.knobs
+    state, lk = prepared.init(), prepared.keys()[1]
     t0 = time.perf_counter()
-    chunk = cache.compiled("chunk", fns.chunk, static, p, state, lk, knobs, np.int32(1))
+    chunk = prepared.compile_chunk(state, lk)
     compile_s = time.perf_counter() - t0
     state, lk, _ = chunk(state, lk, knobs, np.int32(1))
     gens = 3
@@ -416,21 +401,12 @@ def measure_gathers(spec):
     import jax
     import numpy as np
 
-    from mppn_jax import Config
-    from mppn_jax.runner.build import resolve_defaults
-    from mppn_jax.runner.compile import DEFAULT_CACHE as cache
-    from mppn_jax.runner.compile import replicated_sharding
-    from mppn_jax.runner.knobs import resolve
+    from mppn_jax import Config, prepare
 
-    config = resolve_defaults(Config(env=spec["env"], env_options={"backend": "mjx"},
-                                     population_size=spec["population_size"], horizon=1, progress=False))
-    p = cache.problem(config)
-    static, knobs, eps = resolve(config, p)
-    fns = cache.jitted(static, p)
-    k0, lk = jax.random.split(jax.random.PRNGKey(0))
-    state = cache.compiled("init", fns.init, static, p, k0, knobs, eps)(k0, knobs, eps)
-    lk = jax.device_put(lk, replicated_sharding())
-    chunk = cache.compiled("chunk", fns.chunk, static, p, state, lk, knobs, np.int32(1))
+    run = prepare(Config(env=spec["env"], env_options={"backend": "mjx"},
+                         population_size=spec["population_size"], horizon=1, progress=False))
+    state, lk = run.place(run.init(), run.keys()[1])
+    chunk = run.compile_chunk(state, lk)
     return {"devices": jax.device_count(), "all_gathers": all_gathers(chunk.as_text())}
 
 

@@ -44,9 +44,7 @@ import mujoco.rollout
 import numpy as np
 
 import envs
-from mppn_jax.runner.config import Config
-from mppn_jax.runner.knobs import resolve
-from mppn_jax.runner.compile import DEFAULT_CACHE, compiler_options, replicated_sharding, uses_devices
+from mppn_jax import Config, prepare
 from mppn_jax.runner.runfiles import versions
 from mppn_jax.rl.rollout import env_problem
 
@@ -104,17 +102,12 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None, solver_pres
     env = envs.make(name, **options)
     problem = env_problem(env, horizon=horizon)
     config = Config(env=name, env_options=options, population_size=p, horizon=horizon, generations=1, progress=False)
-    static, knobs, eps = resolve(config, problem)
-    fns = DEFAULT_CACHE.jitted(static, problem)
-    init, step_fn = fns.init, fns.step
-    opts = compiler_options()
-    args = (jax.random.PRNGKey(0), knobs, eps)
-    state = init.lower(*args).compile(compiler_options=opts)(*args)
-    if uses_devices(problem) > 1:
-        state = jax.device_put(state, replicated_sharding())
+    run = prepare(config, problem=problem)
+    knobs = run.knobs
+    state, _ = run.place(run.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
     jax.block_until_ready(state)
     t0 = time.perf_counter()
-    step = step_fn.lower(state, jax.random.PRNGKey(1), knobs).compile(compiler_options=opts)
+    step = run.compile(run.jitted.step, state, jax.random.PRNGKey(1), knobs)
     compile_s = time.perf_counter() - t0
     s, _ = step(state, jax.random.PRNGKey(2), knobs)
     jax.block_until_ready(s)
@@ -123,14 +116,14 @@ def measure_jax(name, p, horizon, reps, backend="mjx", threads=None, solver_pres
         s, m = step(s, jax.random.PRNGKey(3 + r), knobs)
     jax.block_until_ready(s)
     step_s = (time.perf_counter() - t0) / reps
-    evaluate = jax.jit(problem.evaluate).lower(jax.random.PRNGKey(0), state.population).compile(compiler_options=opts)
+    evaluate = run.compile(problem.evaluate, jax.random.PRNGKey(0), state.population)
     jax.block_until_ready(evaluate(jax.random.PRNGKey(0), state.population))
     t0 = time.perf_counter()
     for r in range(reps):
         f = evaluate(jax.random.PRNGKey(r), state.population)
     jax.block_until_ready(f)
     rollout_s = (time.perf_counter() - t0) / reps
-    out = {"env_steps_per_s": p * horizon / step_s, "compile_s": compile_s,
+    out = {"devices": run.devices, "env_steps_per_s": p * horizon / step_s, "compile_s": compile_s,
            "step_s": step_s, "rollout_s": rollout_s, "rollout_share": rollout_s / step_s}
     if env.native is not None:
         # Logged through the callback path (bitwise the same trajectories as the FFI's) on one
@@ -256,7 +249,7 @@ def measure_all(name, p, preset, args):
     for backend, (env, prob, _, a) in measured:
         records.append({
             "env": name, "population_size": p, "horizon": args.horizon, "backend": backend,
-            "devices": uses_devices(prob), **a,
+            **a,
             "solver_preset": env.solver_preset, "solver_options": env.solver_options,
             "reference_env_steps_per_s": ref, "limit_env_steps_per_s": limit,
             **{f"{k}_env_steps_per_s": v for k, v in refs.items()},

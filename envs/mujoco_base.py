@@ -340,7 +340,7 @@ class MujocoEnv(Env):
         self.solver_preset, self.solver_options = solver_preset, opts
         self.backend = backend = resolve_backend(backend)
         self.mj_model = load_model(self.xml, opts)
-        # What results record (``problem.info["solver"]``): the preset and every resolved field.
+        # What results record (``Problem.solver``): the preset and every resolved field.
         self.solver_settings = {"preset": solver_preset, **solver_settings(self.mj_model)}
         self.mjx_model = mjx.put_model(self.mj_model)
         # MJX's per-member factorisations without LAPACK: see envs/mjx_unroll.py.

@@ -2,7 +2,7 @@
 
 Paper: "MPPN-MORL: multi-party Pareto negotiation for safe multi-objective RL"; the method as
 this project implements it, with every decision the paper leaves open, is docs/method.md.
-Entry point: ``evolve(Config(...))``.
+Entry points: ``evolve(Config(...))``, and ``prepare(Config(...))`` for the run's pieces.
 
 Importing the package does one thing besides defining names, because it must happen before
 JAX starts: it gives JAX one CPU device per core (``runner/devices.py``; ``MPPN_JAX_CPU_DEVICES=N``
@@ -25,6 +25,7 @@ from mppn_jax.runner.config import Config, ConfigError  # noqa: E402
 from mppn_jax.runner.build import build_problem
 from mppn_jax._version import __version__
 from mppn_jax.evolve import evolve
+from mppn_jax.runner.prepare import Run, prepare
 from mppn_jax.runner.result import Result
 from mppn_jax.tools.pick import pick
 from mppn_jax.tools.policy_file import load_policy
@@ -37,12 +38,14 @@ __all__ = [
     "Movie",
     "Problem",
     "Result",
+    "Run",
     "build_problem",
     "dtlz2",
     "evolve",
     "function_problem",
     "load_policy",
     "pick",
+    "prepare",
     "render",
     "zdt1",
 ]

@@ -64,7 +64,7 @@ class _Version(argparse.Action):
 def build_parser() -> argparse.ArgumentParser:
     import envs
     from mppn_jax.core.problems import TEST_PROBLEMS
-    from mppn_jax import algorithms
+    from mppn_jax import algorithms, variation
     from mppn_jax.runner import distributed
     from mppn_jax.runner.config import REFERENCES, RELAXATIONS
 
@@ -114,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--policy", choices=("mlp", "linear"), help="policy class (default: the env family's)")
     run.add_argument("--obs-norm", choices=("on", "off"),
                      help="observation normalisation, running mean/variance (default: the env family's)")
-    run.add_argument("--variation", choices=("de", "sbx", "gaussian"),
+    run.add_argument("--variation", choices=variation.names(),
                      help="de: DE/rand/1/bin (the paper's); sbx: SBX + polynomial mutation; gaussian: θ + σ·N(0, I) "
                           "(default: the env family's)")
     run.add_argument("--F", type=float, help="DE mutation factor F (default: the env family's)")
@@ -251,11 +251,13 @@ def decay_line(final) -> list:
 
 
 def summary(result) -> str:
+    from mppn_jax import algorithms, variation
+
     f = result.final
     c = result.config
     lines = [
-        f"env {result.problem.name}  algorithm {c.algorithm}  N={c.population_size}  G={f['generations']}  "
-        f"policy {c.policy}  obs_norm {c.obs_norm}  variation {c.variation}",
+        f"env {result.problem.name}  algorithm {algorithms.name_of(c.algorithm)}  N={c.population_size}  G={f['generations']}  "
+        f"policy {c.policy}  obs_norm {c.obs_norm}  variation {variation.name_of(c.variation)}",
         f"front: {int(f['front_size'])} members  MPHV {float(f['mphv']):.6g}  MPSP {float(f['mpsp']):.6g}  "
         f"HV per party {[round(float(x), 6) for x in f['hv']]}",
         f"consensus: {int(f['consensus_size'])} of them accepted by every party at epsilon "

@@ -1,4 +1,5 @@
-"""``evolve(config)``: a thin host loop over chunks of jitted generations (paper Alg. 2).
+"""``evolve(config)``: ``prepare(config)`` plus a thin host loop over chunks of jitted
+generations (paper Alg. 2; docs/method.md §11).
 
 Each call of the compiled chunk runs up to ``compile.CHUNK`` generations on device, each one
 exactly what a per-generation host loop would do (split the run key, step), and returns their
@@ -33,14 +34,13 @@ import numpy as np
 from mppn_jax import algorithms
 from mppn_jax.runner import distributed
 from mppn_jax.runner import checkpoint as ckpt
-from mppn_jax.runner.build import resolve_defaults
-from mppn_jax.runner.compile import CHUNK, DEFAULT_CACHE, CompileCache, replicated_sharding, uses_devices
-from mppn_jax.runner.config import Config, ConfigError
-from mppn_jax.runner.knobs import resolve
 from mppn_jax.core.problems import Problem
+from mppn_jax.runner.compile import CHUNK, DEFAULT_CACHE, CompileCache, replicated_sharding, uses_devices
+from mppn_jax.runner.config import Config
+from mppn_jax.runner.prepare import Run, prepare
 from mppn_jax.runner.result import Result, build_result
 from mppn_jax.runner.runlog import RunLog
-from mppn_jax.runner.runfiles import check_out_dir, check_resume, versions
+from mppn_jax.runner.runfiles import versions
 from mppn_jax.runner.signals import StopOnSignal
 
 # Wall time a chunk of generations aims at: the progress bar's refresh, and the longest a
@@ -86,43 +86,39 @@ def evolve(
     with distributed.fail_together():  # a dead peer: one line, not a traceback from a collective
         # A check can fail on one process only (a checkpoint missing on its host): then all
         # stop, with the same line, rather than leave the others waiting in a collective.
-        config, problem, (static, knobs, eps_init) = distributed.together(
-            _prepare, config, problem, resume, out_dir, overwrite, cache, writer)
-        return _run(config, problem, static, knobs, eps_init, resume, out_dir, cache)
+        run = distributed.together(prepare, config, problem, resume, out_dir, overwrite, cache, writer)
+        return run_loop(run, resume, out_dir)
 
 
-def _run(config, problem, static, knobs, eps_init, resume, out_dir, cache) -> Result:
-    """``evolve`` once its inputs are checked: compile, loop over chunks, write, return."""
+def run_loop(run: Run, resume: Optional[str] = None, out_dir: Optional[str] = None) -> Result:
+    """The loop of ``evolve`` over a prepared run: compile, run the chunks, write, return."""
+    config, problem, static, knobs = run.config, run.problem, run.static, run.knobs
     processes, writer = distributed.process_count(), distributed.is_writer()
-    fns = cache.jitted(static, problem)
     config_json = json.dumps(config.to_dict())
     ckpt_path = os.path.join(out_dir, "checkpoint.npz") if out_dir and writer else None
     ver = versions()
 
-    key_init, loop_key = jax.random.split(jax.random.PRNGKey(config.seed))
+    key_init, loop_key = run.keys()
     history: Dict[str, List[np.ndarray]] = {}  # per metric, one array per chunk
     t0 = time.perf_counter()
     if resume is not None:
-        template = jax.eval_shape(fns.engine.init, key_init, knobs, eps_init)
-        state, saved_key, saved_hist, _ = ckpt.load_checkpoint(resume, template)
+        state, saved_key, saved_hist, _ = ckpt.load_checkpoint(resume, run.state_template())
         loop_key = jnp.asarray(saved_key, dtype=loop_key.dtype)
         history = {k: [np.asarray(v)] for k, v in saved_hist.items()}
     else:
-        state = cache.compiled("init", fns.init, static, problem, key_init, knobs, eps_init,
-                               phase=_phase(config, "compiling the initial population"))(key_init, knobs, eps_init)
-    if uses_devices(problem) > 1:
-        state = jax.device_put(state, replicated_sharding())
-        loop_key = jax.device_put(loop_key, replicated_sharding())
+        init = run.compile_init(phase=_phase(config, "compiling the initial population"))
+        state = init(key_init, knobs, run.epsilon_init)
+    state, loop_key = run.place(state, loop_key)
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    chunk = cache.compiled("chunk", fns.chunk, static, problem, state, loop_key, knobs, np.int32(1),
-                           phase=_phase(config, f"compiling the generation step ({_describe(config, problem)})"))
+    chunk = run.compile_chunk(state, loop_key,
+                              phase=_phase(config, f"compiling the generation step ({_describe(config, problem)})"))
     compile_s = time.perf_counter() - t0
     step_flops, flops_compile_s = None, None
     if config.count_flops:
-        step_flops, flops_compile_s = cache.step_flops(static, problem, state, loop_key, knobs)
+        step_flops, flops_compile_s = run.step_flops(state, loop_key)
 
     start = int(state.generation)
     log = RunLog(out_dir, problem.party_names, _stacked(history), config.tensorboard) if out_dir and writer else None
@@ -178,7 +174,7 @@ def _run(config, problem, static, knobs, eps_init, resume, out_dir, cache) -> Re
             "chunks": chunks,
             "gens_per_s": gens_run / run_s if run_s > 0 and gens_run else None,
         }
-        front = cache.compiled("front", fns.front, static, problem, state, knobs)
+        front = run.compile_front(state)
         result = build_result(config, problem, static, knobs, front, state, hist, timing, step_flops)
         result.final["interrupted"] = bool(interrupted)
         result.final["signal"] = signal.Signals(signum).name if interrupted else None
@@ -199,33 +195,6 @@ def write_outputs(result: Result, out_dir: str) -> None:
     result.save(out_dir)
     plots.save_all(result, out_dir)
     report.write_report(out_dir)
-
-
-def _prepare(config, problem, resume, out_dir, overwrite, cache, writer):
-    """The checks and resolution ``evolve`` makes before anything compiles: ``(config, problem,
-    (static, knobs, epsilon_init))``.
-
-    Raises:
-        ConfigError: a bad value, checkpoint or output folder (one line).
-    """
-    header = ckpt.read_header(resume) if resume is not None else None
-    if config is None:
-        if header is None:
-            raise ConfigError("config: got None; allowed: a Config, or None together with resume=CHECKPOINT")
-        config = Config.from_dict(header["config"])
-    if problem is None:
-        config = resolve_defaults(config)
-        problem = cache.problem(config)
-    else:
-        config = config.with_defaults(problem.info.get("recommended"))
-    resolved = resolve(config, problem)
-    if header is not None:
-        check_resume(config, header, resume)
-    if out_dir and writer:  # the other processes write nothing there
-        check_out_dir(out_dir, resume, overwrite)
-    elif config.tensorboard and not out_dir:
-        raise ConfigError("config.tensorboard: got True without out_dir; allowed: False, or True with out_dir set")
-    return config, problem, resolved
 
 
 def _agree(n: int, signum: Optional[int]):

@@ -13,11 +13,9 @@ import numpy as np
 import pytest
 from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
-from mppn_jax import Config, algorithms
+from mppn_jax import Config, algorithms, prepare
 from mppn_jax.runner.config import ConfigError
-from mppn_jax.runner.knobs import resolve
 from mppn_jax.algorithms import RankInputs
-from mppn_jax.runner.compile import DEFAULT_CACHE
 
 
 def _inputs(g=None, levels=None, violation=None, partition=((0, 1), (2,)), valid=None):
@@ -90,17 +88,17 @@ def test_optmpnds_max_level_rule_when_no_member_is_level_in_every_party():
 
 def test_thresholds_resolve_to_normalised_units_and_validate():
     cfg = Config(env="mp_cargorobot", algorithm="cnsga2")
-    problem = DEFAULT_CACHE.problem(cfg)
-    _, knobs, _ = resolve(cfg, problem)
+    run = prepare(cfg)
+    problem, knobs = run.problem, run.knobs
     safety = [i for p in problem.partition[1:] for i in p]
     np.testing.assert_allclose(np.asarray(knobs.tables.thresholds)[safety], 0.5)
     assert np.all(np.isneginf(np.asarray(knobs.tables.thresholds)[list(problem.partition[0])]))
     lo, hi = np.asarray(problem.low)[safety], np.asarray(problem.high)[safety]
     d = tuple((lo + 0.25 * (hi - lo)).tolist())
-    _, knobs, _ = resolve(cfg.replace(constraint_thresholds=d), problem)
+    knobs = prepare(cfg.replace(constraint_thresholds=d)).knobs
     np.testing.assert_allclose(np.asarray(knobs.tables.thresholds)[safety], 0.25, rtol=1e-5)
     with pytest.raises(ConfigError, match="constraint_thresholds"):
-        resolve(cfg.replace(constraint_thresholds=(0.0,)), problem)
+        prepare(cfg.replace(constraint_thresholds=(0.0,)))
     with pytest.raises(ConfigError, match="hard_constraints.*needs one that negotiates ε, e.g. 'mppn'"):
         Config(env="mp_cargorobot", algorithm="nsga2", hard_constraints=True)
 
@@ -109,15 +107,16 @@ def test_hard_constraints_keep_violators_out_of_the_front():
     """Every generation: when a member meets every safety threshold, no member of the
     front violates one."""
     base = Config(env="mp_cargorobot", population_size=16, generations=1, hard_constraints=True, progress=False)
-    problem = DEFAULT_CACHE.problem(base)
+    run = prepare(base)
+    problem, static, knobs, eps = run.problem, run.static, run.knobs, run.epsilon_init
     safety = [i for p in problem.partition[1:] for i in p]
-    static, knobs, eps = resolve(base, problem)
-    _, init, step, front, _ = DEFAULT_CACHE.jitted(static, problem)
+    _, init, step, front, _ = run.jitted
     state = init(jax.random.PRNGKey(0), knobs, eps)
     # Thresholds at the initial population's medians, so both kinds of member occur. Knobs
     # are leaves: the same compiled step runs with them.
     thresholds = np.median(np.asarray(state.fitness)[:, safety], axis=0)
-    static2, knobs, eps = resolve(base.replace(constraint_thresholds=tuple(thresholds.tolist())), problem)
+    run2 = prepare(base.replace(constraint_thresholds=tuple(thresholds.tolist())))
+    static2, knobs, eps = run2.static, run2.knobs, run2.epsilon_init
     assert static2 == static
     np.testing.assert_array_equal(np.asarray(eps)[1:], 0.0)
     saw_mixed = 0
@@ -155,9 +154,9 @@ def test_hard_constraints_front_falls_back_to_feasible_members_only():
     at the ideal violates): the front is the feasible member alone, not the MP-front of all."""
     cfg = Config(env="mp_cargorobot", population_size=4, generations=1, hard_constraints=True,
                  epsilon_init=0.05, progress=False)
-    problem = DEFAULT_CACHE.problem(cfg)
-    static, knobs, eps = resolve(cfg, problem)
-    _, init, _, front, _ = DEFAULT_CACHE.jitted(static, problem)
+    run = prepare(cfg)
+    problem, knobs, eps = run.problem, run.knobs, run.epsilon_init
+    _, init, _, front, _ = run.jitted
     state = init(jax.random.PRNGKey(0), knobs, eps)
     lo, hi = np.asarray(problem.low), np.asarray(problem.high)
     g = np.array([[0.2, 0.2, 0.9, 0.9], [0.9, 0.9, 0.1, 0.1], [0.9, 0.9, 0.1, 0.1], [0.9, 0.9, 0.1, 0.1]])

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mppn_jax import Config, algorithms, evolve, function_problem, variation
+from mppn_jax import Config, algorithms, evolve, function_problem
 from mppn_jax.core import sorting
 from mppn_jax.algorithms import Algorithm
 from mppn_jax.runner.config import ConfigError
@@ -59,12 +59,13 @@ def test_a_custom_ranking_decides_the_survivors():
     engine = make_engine(static, PROBLEM)
     state = jax.jit(engine.init)(jax.random.PRNGKey(0), knobs, eps)
     step = jax.jit(engine.step)
-    vary = variation.make_variation(static.variation)
+    vary = static.variation.apply
     for gen in range(3):
         key = jax.random.PRNGKey(10 + gen)
         # The step's own key use, redone here: offspring, then their objectives.
         key_var, _ = jax.random.split(key)
-        offspring = vary(key_var, state.population, knobs.params, (knobs.tables.clip_low, knobs.tables.clip_high))
+        offspring = vary(key_var, state.population, state.fitness, knobs.params.variation,
+                         (knobs.tables.clip_low, knobs.tables.clip_high))
         f_c = np.concatenate([np.asarray(state.fitness), np.asarray(PROBLEM.evaluate(None, offspring))])
         state, _ = step(state, key, knobs)
         best = np.sort(f_c[:, 0])[::-1][: BASE.population_size]

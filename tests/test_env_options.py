@@ -14,7 +14,7 @@ import pytest
 import envs
 from mppn_jax.cli import main
 from mppn_jax.runner.config import Config, ConfigError
-from mppn_jax.runner.build import build_problem
+from mppn_jax import build_problem
 from mppn_jax.runner.compile import CompileCache
 
 ev = importlib.import_module("mppn_jax.evolve")  # the module; ``mppn_jax.evolve`` is also the function
@@ -209,15 +209,15 @@ def test_faithful_is_the_xmls_physics_in_mujoco_c(name):
 
 
 def test_results_record_the_resolved_solver_settings():
-    """``problem.info["solver"]`` (results.json's ``problem.solver``) holds the preset and the
+    """``problem.solver`` (results.json's ``problem.solver``) holds the preset and the
     model's own fields; a run recorded without it (before presets) replays on "fast"."""
     problem = build_problem(Config(env="mp_swimmer", env_options={"solver_preset": "fast",
                                                                    "solver_options": {"tolerance": 1e-6}}))
-    solver = problem.info["solver"]
+    solver = problem.solver
     assert solver["preset"] == "fast" and (solver["iterations"], solver["ls_iterations"]) == FAST["mp_swimmer"]
     assert solver["tolerance"] == 1e-6 and solver["solver"] == "NEWTON" and solver["ls_iterations"] == 4
-    assert build_problem(Config(env="mp_swimmer")).info["solver"]["preset"] == "faithful"
-    assert "solver" not in build_problem(Config(env="mp_cargorobot")).info
+    assert build_problem(Config(env="mp_swimmer")).solver["preset"] == "faithful"
+    assert build_problem(Config(env="mp_cargorobot")).solver is None
     assert envs.recorded_options("mp_hopper", {"backend": "mujoco"}) == {"backend": "mujoco", "solver_preset": "fast"}
     assert envs.recorded_options("mp_hopper", {"solver_options": {}}) == {"solver_options": {}, "solver_preset": "xml",
                                                                           "backend": "mjx"}
@@ -260,8 +260,8 @@ def test_valid_options_and_horizons_build_a_problem():
     assert envs.make("mp_ftn", depth=5).min_horizon == 5
     for horizon in (None, 5, 9):
         problem = build_problem(Config(env="mp_ftn", env_options={"depth": 5, "gamma": 0.9}, horizon=horizon))
-        assert problem.info["horizon"] == (5 if horizon is None else horizon)
-    assert build_problem(Config(env="mp_cargorobot", env_options={}, horizon=1)).info["horizon"] == 1
+        assert problem.horizon == (5 if horizon is None else horizon)
+    assert build_problem(Config(env="mp_cargorobot", env_options={}, horizon=1)).horizon == 1
 
 
 # ---- through the CLI --------------------------------------------------------------------------

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import envs
-from mppn_jax import Config, ConfigError, dtlz2, evolve, function_problem, zdt1
+from mppn_jax import Config, ConfigError, dtlz2, evolve, function_problem, zdt1, prepare
 from mppn_jax.runner.knobs import resolve
 from mppn_jax.runner.engine import make_engine
 
@@ -94,7 +94,8 @@ def test_second_generation_and_new_knobs_do_not_recompile(small_engine):
     step = jax.jit(engine.step)
     s1, _ = step(state, jax.random.PRNGKey(1), knobs)
     s2, _ = step(s1, jax.random.PRNGKey(2), knobs)
-    step(s2, jax.random.PRNGKey(3), knobs.replace(params=knobs.params.replace(F=jnp.float32(0.8), delta_epsilon=jnp.float32(0.7))))
+    step(s2, jax.random.PRNGKey(3), knobs.replace(params=knobs.params.replace(
+        variation=knobs.params.variation.replace(F=jnp.float32(0.8)), delta_epsilon=jnp.float32(0.7))))
     assert step._cache_size() == 1
 
 
@@ -326,19 +327,15 @@ def test_cli_config_file_with_flag_override(tmp_path):
 def test_step_flops_grow_linearly_with_horizon():
     # XLA counts a scan body once; the engine adds the T - 1 missing env steps. If it did not,
     # the FLOPs would not depend on T at all. T = 4 and 8 count the step as evolve does
-    # (CompileCache.step_flops) on the state's shapes only, one compile each; T = 16 is a run.
-    from mppn_jax.runner.compile import DEFAULT_CACHE
+    # (Run.step_flops) on the state's shapes only, one compile each; T = 16 is a run.
 
     base = Config(env="mp_cargorobot", population_size=4, generations=2, hidden_sizes=(8,), archive_size=8,
                   progress=False, count_flops=True)
     flops = {}
     for horizon in (4, 8):
         config = base.replace(horizon=horizon)
-        problem = DEFAULT_CACHE.problem(config)
-        static, knobs, eps = resolve(config, problem)
-        engine = DEFAULT_CACHE.jitted(static, problem).engine
-        state = jax.eval_shape(engine.init, jax.random.PRNGKey(0), knobs, eps)
-        flops[horizon], _ = DEFAULT_CACHE.step_flops(static, problem, state, jax.random.PRNGKey(1), knobs)
+        run = prepare(config)
+        flops[horizon], _ = run.step_flops(run.state_template(), jax.random.PRNGKey(1))
     r = evolve(base.replace(horizon=16))
     flops[16] = r.flops["per_generation"]
     d1, d2 = flops[8] - flops[4], flops[16] - flops[8]

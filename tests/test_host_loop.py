@@ -42,7 +42,7 @@ def reference(problem):
     """The old host loop: the jitted step, one key split and one device_get per generation.
     Returns the state (host copy) and loop key after SHORT and after LONG generations, and
     the per-generation metrics."""
-    config = Config(**BASE, generations=LONG).with_defaults(problem.info.get("recommended"))
+    config = Config(**BASE, generations=LONG).with_defaults(problem.recommended)
     static, knobs, eps = resolve(config, problem)
     engine = make_engine(static, problem)
     opts = compiler_options()
@@ -62,7 +62,7 @@ def reference(problem):
 
 
 def _state_from_checkpoint(path, problem, config):
-    static, knobs, eps = resolve(config.with_defaults(problem.info.get("recommended")), problem)
+    static, knobs, eps = resolve(config.with_defaults(problem.recommended), problem)
     template = jax.eval_shape(make_engine(static, problem).init, jax.random.PRNGKey(0), knobs, eps)
     state, loop_key, history, _ = ckpt.load_checkpoint(path, template)
     return state, loop_key, history

@@ -65,7 +65,7 @@ def test_installed_tables_are_the_committed_measurement():
     (benchmarks/results/normalisation.json, the procedure's output)."""
     import envs
     from mppn_jax import Config
-    from mppn_jax.runner.build import build_problem
+    from mppn_jax import build_problem
 
     tables = json.load(open(os.path.join(ROOT, "benchmarks", "results", "normalisation.json")))["tables"]
     assert sorted(tables) == sorted(envs.MUJOCO_ENVS)

@@ -15,10 +15,9 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 import envs
-from mppn_jax import Config, ConfigError, evolve, zdt1
+from mppn_jax import Config, ConfigError, evolve, zdt1, prepare
 from mppn_jax.core import obs_norm
-from mppn_jax.runner.knobs import resolve
-from mppn_jax.runner.compile import DEFAULT_CACHE, CompileCache
+from mppn_jax.runner.compile import CompileCache
 from mppn_jax.rl.policy import make_policy
 
 # Revision 2's settings (before observation normalisation and the rank fill key): what the digests below ran.
@@ -59,10 +58,9 @@ def test_welford_and_chan_merge_match_numpy():
 def cargo():
     config = Config(env="mp_cargorobot", population_size=4, generations=2, horizon=6, hidden_sizes=(8,),
                     archive_size=8, obs_norm=True, progress=False, seed=2)
-    problem = DEFAULT_CACHE.problem(config)
-    static, knobs, eps = resolve(config, problem)
-    _, init, step, _, _ = DEFAULT_CACHE.jitted(static, problem)
-    return config, problem, knobs, eps, init, step
+    run = prepare(config)
+    _, init, step, _, _ = run.jitted
+    return config, run.problem, run.knobs, run.epsilon_init, init, step
 
 
 def _eager_observations(env, policy, thetas, key, norm, horizon):

@@ -84,7 +84,7 @@ from mppn_jax import Config, evolve
 r = evolve(Config(env="mp_halfcheetah", env_options={"backend": "mujoco"}, population_size=16, generations=5,
                   horizon=100, progress=False))
 print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.tolist(),
-                  "population": r.population.tolist(), "shardable": r.problem.info["shardable"],
+                  "population": r.population.tolist(), "shardable": r.problem.shardable,
                   "population_hv": r.history["population_hv"].tolist(), "epsilon": r.history["epsilon"].tolist()}))
 """
 

@@ -13,6 +13,7 @@ from pymoo.operators.mutation.pm import mut_pm
 
 from mppn_jax import Config, ConfigError, evolve, zdt1
 from mppn_jax import variation as var
+from mppn_jax.variation.gaussian import gaussian as gaussian_step
 from mppn_jax.runner.knobs import resolve
 from mppn_jax.runner.engine import make_engine
 
@@ -81,12 +82,12 @@ def test_binary_tournament_picks_the_better_of_permutation_pairs():
 def test_gaussian_step_is_parent_plus_sigma_noise():
     knobs = type("K", (), {"sigma": jnp.float32(0.05)})()
     pop = jnp.asarray(np.random.default_rng(0).normal(size=(16, 4000)), jnp.float32)
-    child = np.asarray(var.gaussian(jax.random.PRNGKey(1), pop, knobs, None))
+    child = np.asarray(gaussian_step(jax.random.PRNGKey(1), pop, knobs, None))
     # Each child's nearest population row is its parent, and the step has std σ, mean 0.
     d2 = ((child[:, None, :] - np.asarray(pop)[None]) ** 2).sum(-1)
     step = child - np.asarray(pop)[d2.argmin(1)]
     assert abs(step.std() - 0.05) < 0.002 and abs(step.mean()) < 0.002
-    clipped = np.asarray(var.gaussian(jax.random.PRNGKey(1), pop, knobs, (jnp.float32(-0.5), jnp.float32(0.5))))
+    clipped = np.asarray(gaussian_step(jax.random.PRNGKey(1), pop, knobs, (jnp.float32(-0.5), jnp.float32(0.5))))
     assert clipped.min() >= -0.5 and clipped.max() <= 0.5
 
 
@@ -95,10 +96,10 @@ def test_sbx_pm_offspring_stay_in_the_box_and_copy_without_crossover_or_mutation
     static, knobs, _ = resolve(Config(env="zdt1", variation="sbx", population_size=9), problem)
     pop = jax.random.uniform(jax.random.PRNGKey(0), (9, 6))
     box = (knobs.tables.clip_low, knobs.tables.clip_high)
-    child = np.asarray(var.sbx_pm(jax.random.PRNGKey(1), pop, knobs.params, box))
+    child = np.asarray(var.sbx_pm(jax.random.PRNGKey(1), pop, knobs.params.variation, box))
     assert child.shape == (9, 6) and child.min() >= 0.0 and child.max() <= 1.0
     assert not np.allclose(child, np.asarray(pop))
-    frozen = knobs.params.replace(sbx_prob=jnp.float32(0.0), pm_prob=jnp.float32(0.0))
+    frozen = knobs.params.variation.replace(sbx_prob=jnp.float32(0.0), pm_prob=jnp.float32(0.0))
     copies = np.asarray(var.sbx_pm(jax.random.PRNGKey(1), pop, frozen, box))
     for row in copies:  # every offspring is one of its (tournament-picked) parents
         assert np.min(np.abs(np.asarray(pop) - row).max(1)) == 0.0
@@ -116,7 +117,9 @@ def test_variation_runs_deterministically_and_its_knobs_do_not_recompile(variati
     step = jax.jit(engine.step)
     state = jax.jit(engine.init)(jax.random.PRNGKey(0), knobs, eps)
     s1, _ = step(state, jax.random.PRNGKey(1), knobs)
-    step(s1, jax.random.PRNGKey(2), knobs.replace(params=knobs.params.replace(sigma=jnp.float32(0.3), sbx_eta=jnp.float32(5.0))))
+    own = knobs.params.variation  # the operator's knobs: a change is a new leaf value, not a new program
+    changed = own.replace(sigma=jnp.float32(0.3)) if variation == "gaussian" else own.replace(sbx_eta=jnp.float32(5.0))
+    step(s1, jax.random.PRNGKey(2), knobs.replace(params=knobs.params.replace(variation=changed)))
     assert step._cache_size() == 1
 
 

@@ -9,7 +9,7 @@ An env rollout is one problem (``mppn_jax.rl.rollout``); plain JAX functions θ 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Optional, Sequence, Tuple
+from typing import Any, Callable, Mapping, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +37,13 @@ class Problem:
             continuous front's sampled ``true_front`` has a smaller HV (it misses the area
             between the samples' staircase and the curve), so a run's fraction of the true
             front would come out high; where this is set it is the value to divide by.
-        info: free-form metadata written to results.
+        horizon: control steps T per episode (env problems; ``None`` for function problems).
+        episodes_per_member: reset draws averaged per member (env problems).
+        policy_kind: ``"mlp"`` or ``"linear"`` (env problems).
+        shardable: whether the evaluation may be split over the devices (env problems whose
+            physics allows it); function problems run on one device.
+        recommended: the env family's recommended ``Config`` settings (``Config.with_defaults``).
+        solver: MP-MuJoCo solver settings as results.json records them (``None`` elsewhere).
         evaluate_normalised: optional ``(key, params (P, D), norm) -> ((P, M), stats)``, the
             evaluation with observation normalisation (docs/method.md §5; ``mppn_jax.rl.rollout``); ``None``
             for problems without observations.
@@ -60,7 +66,12 @@ class Problem:
     report_raw_units: bool = False
     true_front: Optional[np.ndarray] = None
     true_front_hv: Optional[Tuple[float, ...]] = None
-    info: dict = dataclasses.field(default_factory=dict)
+    horizon: Optional[int] = None
+    episodes_per_member: Optional[int] = None
+    policy_kind: Optional[str] = None
+    shardable: bool = False
+    recommended: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    solver: Optional[Mapping[str, Any]] = None
     # Extra FLOPs XLA's cost analysis misses for evaluating P members: it counts a scan body
     # once, so rollouts report (T - 1) x the step's FLOPs through this (host function).
     uncounted_flops: Optional[Callable[[int], float]] = None

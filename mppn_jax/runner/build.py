@@ -1,16 +1,18 @@
 """From a config to the problem it names: the env (with its options), its recommended settings
 and the policy around it.
 
-Envs are cached per name and options (building one may load a MuJoCo model or compile a
-native handler); problems are cached with their compiles by :class:`mppn_jax.runner.compile.CompileCache`,
-keyed by :func:`problem_key`.
+Building an env may load a MuJoCo model or register a native handler, so envs are kept in an
+``EnvCache``; the caller owns it (``CompileCache.envs`` is the one ``prepare`` and ``evolve``
+use) and can drop it. Problems are kept with their compiles by ``CompileCache``, keyed by
+``problem_key``.
 """
 
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
-from typing import Any
+from typing import Any, Optional
 
 from mppn_jax.runner.config import Config, ConfigError
 from mppn_jax.core.problems import TEST_PROBLEMS, Problem
@@ -20,53 +22,83 @@ from mppn_jax.rl.rollout import env_problem
 # generations, numeric knobs) share one problem, and with it its engine and compiles.
 PROBLEM_FIELDS = ("env", "env_options", "horizon", "episodes_per_member", "hidden_sizes", "activation", "init_scale",
                   "policy")
-# Envs kept (least recently used dropped first); a handful covers any sweep.
+# Envs an EnvCache keeps (least recently used dropped first); a handful covers any sweep.
 ENV_CACHE_SIZE = 16
-_ENVS: "collections.OrderedDict[str, Any]" = collections.OrderedDict()
 
 
-def make_env(config: Config):
-    """The env ``config.env`` names (cached per name and options), or ``None`` for a test problem.
+class EnvCache:
+    """Envs built from configs, per name and options, the least recently used dropped first.
+
+    Args:
+        maxsize: envs kept.
+    """
+
+    def __init__(self, maxsize: int = ENV_CACHE_SIZE):
+        self.maxsize = int(maxsize)
+        self._envs: "collections.OrderedDict[str, Any]" = collections.OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._envs)
+
+    def get(self, key: str):
+        if key in self._envs:
+            self._envs.move_to_end(key)
+            return self._envs[key]
+        return None
+
+    def put(self, key: str, env) -> None:
+        self._envs[key] = env
+        self._envs.move_to_end(key)
+        while len(self._envs) > self.maxsize:
+            self._envs.popitem(last=False)
+
+    def clear(self) -> None:
+        self._envs.clear()
+
+
+def make_env(config: Config, envs: Optional[EnvCache] = None):
+    """The env ``config.env`` names, or ``None`` for a test problem; from ``envs`` when it
+    holds one for the same name and options (and kept there), else built.
 
     Raises:
         ConfigError: unknown name or bad option, naming the field.
     """
-    import envs
+    import envs as envs_pkg
 
     if config.env in TEST_PROBLEMS:
         return None
-    if config.env not in envs.registered_names():
+    if config.env not in envs_pkg.registered_names():
         raise ConfigError(
             f"config.env: got {config.env!r}; allowed: "
-            f"{' | '.join(sorted(envs.registered_names()) + sorted(TEST_PROBLEMS))}"
+            f"{' | '.join(sorted(envs_pkg.registered_names()) + sorted(TEST_PROBLEMS))}"
         )
     key = _env_key(config)
-    if key not in _ENVS:
+    env = None if envs is None else envs.get(key)
+    if env is None:
         try:
-            _ENVS[key] = envs.make(config.env, **config.env_options)
+            env = envs_pkg.make(config.env, **config.env_options)
         except ConfigError:  # the env's own: names the option and its allowed values
             raise
         except TypeError as e:
             raise ConfigError(f"config.env_options: {e}") from None
         except ValueError as e:
             raise ConfigError(f"config.env_options: {e}") from None
-        while len(_ENVS) > ENV_CACHE_SIZE:
-            _ENVS.popitem(last=False)
-    _ENVS.move_to_end(key)
-    return _ENVS[key]
+        if envs is not None:
+            envs.put(key, env)
+    return env
 
 
 def _env_key(config: Config) -> str:
     return json.dumps([config.env, config.env_options], sort_keys=True, default=str)
 
 
-def resolve_defaults(config: Config) -> Config:
+def resolve_defaults(config: Config, envs: Optional[EnvCache] = None) -> Config:
     """``config`` with its env-family fields (``policy``, ``obs_norm``, ``variation``, ``F``,
     ``CR``, ``sigma``) filled from the env's ``recommended`` settings where they are ``None``,
     and an MP-MuJoCo env's ``backend`` (absent or ``"auto"``) replaced by the one it runs on and
     its ``solver_preset`` made explicit: results and checkpoints then name the physics, and a
-    resume on another machine, or after the default preset changes, keeps it."""
-    env = make_env(config)
+    resume on another machine, or after the default preset changes, keeps it. Idempotent."""
+    env = make_env(config, envs)
     if env is None:
         return config if config.is_resolved else config.with_defaults(None)
     resolved = dict(config.env_options)
@@ -78,24 +110,30 @@ def resolve_defaults(config: Config) -> Config:
         resolved["solver_preset"] = preset
     if resolved != config.env_options:
         config = config.replace(env_options=resolved)
-        _ENVS[_env_key(config)] = env  # the same env under its resolved options: built once
+        if envs is not None:
+            envs.put(_env_key(config), env)  # the same env under its resolved options: built once
     return config if config.is_resolved else config.with_defaults(getattr(env, "recommended", None))
 
 
 def problem_key(config: Config) -> str:
-    """The cache key of the problem ``config`` names: the JSON of its structural fields."""
-    d = resolve_defaults(config).to_dict()
+    """The cache key of the problem a resolved config (``resolve_defaults``) names: the JSON of
+    its structural fields."""
+    d = config.to_dict()
     return json.dumps({k: d[k] for k in PROBLEM_FIELDS}, sort_keys=True)
 
 
-def build_problem(config: Config) -> Problem:
+def build_problem(config: Config, envs: Optional[EnvCache] = None) -> Problem:
     """The problem a config names: a registered env (with its policy) or a test problem.
 
     Raises:
         ConfigError: unknown name or bad option, naming the field.
     """
-    config = resolve_defaults(config)
-    env = make_env(config)
+    return build_resolved(resolve_defaults(config, envs), envs)
+
+
+def build_resolved(config: Config, envs: Optional[EnvCache] = None) -> Problem:
+    """``build_problem`` of a config ``resolve_defaults`` has already resolved."""
+    env = make_env(config, envs)
     if env is None:
         try:
             return TEST_PROBLEMS[config.env](**config.env_options)
@@ -117,7 +155,8 @@ def build_problem(config: Config) -> Problem:
         init_scale=config.init_scale,
         policy=config.policy,
     )
-    problem.info["recommended"] = dict(getattr(env, "recommended", {}))
-    if getattr(env, "solver_settings", None) is not None:  # MP-MuJoCo: results.json's problem.solver
-        problem.info["solver"] = dict(env.solver_settings)
-    return problem
+    # What a run from a config also records: the env family's recommended settings and the
+    # MP-MuJoCo solver settings (results.json's problem.solver).
+    solver = getattr(env, "solver_settings", None)
+    return dataclasses.replace(problem, recommended=dict(getattr(env, "recommended", {})),
+                               solver=None if solver is None else dict(solver))

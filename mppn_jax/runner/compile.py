@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mppn_jax.core import flops as flops_lib
-from mppn_jax.runner.build import build_problem, problem_key, resolve_defaults
+from mppn_jax.runner.build import EnvCache, build_resolved, problem_key, resolve_defaults
 from mppn_jax.runner.config import Config
 from mppn_jax.runner.engine import Engine, make_engine
 from mppn_jax.core.problems import Problem
@@ -67,14 +67,14 @@ def replicated_sharding():
 
 def uses_devices(problem: Problem) -> int:
     """Devices a problem's generation step spans: all of them, over every process, for env problems, whose
-    rollouts are split over the devices (``rollout.env_problem`` sets ``info["shardable"]``),
+    rollouts are split over the devices (``Problem.shardable``, set by ``rollout.env_problem``),
     except where the evaluation cannot be split (the ``mujoco`` backend's ``pure_callback``
     fallback: a replicated state would make the other devices wait at a collective for the
     whole rollout, and XLA aborts waits longer than 40 s). Function problems keep one device:
     the engine does not split a user's function, so more devices would only repeat its work,
     and ordered effects (``jax.debug.callback(..., ordered=True)``) cannot run on several
     (under ``jax.distributed`` each process then runs the whole step on its first device)."""
-    return jax.device_count() if problem.info.get("shardable", False) else 1
+    return jax.device_count() if problem.shardable else 1
 
 
 def make_chunk(step: Callable, length: int = CHUNK, sharding=None) -> Callable:
@@ -143,17 +143,30 @@ class CompileCache:
     def __init__(self, maxsize: int = 8):
         self.maxsize = int(maxsize)
         self.compiles = 0
+        self.envs = EnvCache()  # the envs its problems were built from
         self._entries: "collections.OrderedDict[Any, _Entry]" = collections.OrderedDict()
         self._config_keys: Dict[Problem, str] = {}  # a problem built here -> its config key
 
     def __len__(self) -> int:
         return len(self._entries)
 
-    def problem(self, config: Config) -> Problem:
-        """The problem ``config`` names, built once per structural config (``build.PROBLEM_FIELDS``)."""
+    def clear(self) -> None:
+        """Drop every problem, env and compile this cache holds."""
+        self._entries.clear()
+        self._config_keys.clear()
+        self.envs.clear()
+
+    def resolve(self, config: Config) -> Config:
+        """``build.resolve_defaults`` with this cache's envs."""
+        return resolve_defaults(config, self.envs)
+
+    def problem(self, config: Config, resolved: bool = False) -> Problem:
+        """The problem ``config`` names, built once per structural config (``build.PROBLEM_FIELDS``).
+        ``resolved``: ``config`` is already ``resolve``'d (``prepare`` resolves once)."""
+        config = config if resolved else self.resolve(config)
         key = problem_key(config)
         if key not in self._entries:
-            problem = build_problem(resolve_defaults(config))
+            problem = build_resolved(config, self.envs)
             self._insert(key, _Entry(problem))
             self._config_keys[problem] = key
         return self._get(key).problem

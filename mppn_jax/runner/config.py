@@ -19,7 +19,8 @@ from mppn_jax.errors import ConfigError
 from mppn_jax.core.negotiation import RELAX_RING
 from mppn_jax.core.sorting import DUPLICATE_TOL
 from mppn_jax.rl.policy import ACTIVATIONS, POLICIES
-from mppn_jax.variation import VARIATIONS
+from mppn_jax import variation as variation_lib
+from mppn_jax.variation import Variation
 
 Reference = Union[str, Tuple[float, ...]]
 PerParty = Union[float, Tuple[float, ...]]
@@ -30,9 +31,6 @@ PerParty = Union[float, Tuple[float, ...]]
 # an MLP on raw observations, DE/rand/1/bin at F = 0.5, CR = 0.9).
 PAPER_SETTINGS: Dict[str, Any] = {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.5, "CR": 0.9}
 FAMILY_DEFAULTS: Dict[str, Any] = {**PAPER_SETTINGS, "sigma": 0.02}
-# pymoo's convention needs a box for SBX and polynomial mutation; policies have none, so SBX
-# uses |θ| <= this unless param_clip (or the problem's own bounds) says otherwise.
-SBX_DEFAULT_BOX = 1.0
 # How a relaxed ε comes back (docs/method.md §3, D19; SPEC revision 3 §3, rule 3).
 RELAXATIONS = ("expire", "ceiling", "ratchet")
 # What a run written before ``Config.relaxation`` existed (SPEC revision 2) relaxed by.
@@ -67,8 +65,10 @@ class Config:
         obs_norm: observation normalisation (docs/method.md §5): running mean and variance of the policies'
             inputs, merged once per generation; ``None`` = the env family's recommendation.
         variation: ``"de"`` (DE/rand/1/bin, the paper's), ``"sbx"`` (SBX + polynomial
-            mutation, pymoo's NSGA-II operators) or ``"gaussian"`` (θ + σ·N(0, I));
-            ``None`` = the env family's recommendation.
+            mutation, pymoo's NSGA-II operators), ``"gaussian"`` (θ + σ·N(0, I)), another
+            registered name (``variation.names()``) or a ``variation.Variation`` value of the
+            user's own (results and checkpoints record its name); ``None`` = the env family's
+            recommendation.
         F: DE mutation factor, in (0, 2]; ``None`` = recommended (0.5 by default).
         CR: DE crossover rate, in [0, 1]; ``None`` = recommended (0.9 by default).
         sigma: step σ of ``variation="gaussian"``, > 0; ``None`` = recommended (0.02).
@@ -154,7 +154,7 @@ class Config:
     init_scale: float = 1.0
     policy: Optional[str] = None
     obs_norm: Optional[bool] = None
-    variation: Optional[str] = None
+    variation: Union[None, str, Variation] = None
     F: Optional[float] = None
     CR: Optional[float] = None
     sigma: Optional[float] = None
@@ -252,8 +252,8 @@ class Config:
             _fail("policy", self.policy, "None (the env's recommendation) | " + " | ".join(POLICIES))
         if self.obs_norm is not None and not isinstance(self.obs_norm, bool):
             _fail("obs_norm", self.obs_norm, "None (the env's recommendation) | true | false")
-        if self.variation is not None and self.variation not in VARIATIONS:
-            _fail("variation", self.variation, "None (the env's recommendation) | " + " | ".join(VARIATIONS))
+        if self.variation is not None:
+            variation_lib.get(self.variation)  # ConfigError naming the registered ones
         if self.F is not None and (not is_num(self.F) or not (0 < self.F <= 2)):
             _fail("F", self.F, "None or a number in (0, 2]")
         if self.CR is not None and (not is_num(self.CR) or not (0 <= self.CR <= 1)):
@@ -376,6 +376,7 @@ class Config:
         """JSON-ready dict (tuples become lists)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["algorithm"] = algorithms.name_of(self.algorithm)
+        d["variation"] = None if self.variation is None else variation_lib.name_of(self.variation)
         return json.loads(json.dumps(d))
 
     @classmethod

@@ -26,7 +26,6 @@ import jax.numpy as jnp
 from flax import struct
 
 from mppn_jax.core import archive as archive_lib
-from mppn_jax import variation
 from mppn_jax.core import metrics, negotiation, obs_norm, sorting
 from mppn_jax.rl import moppo as moppo_lib
 from mppn_jax.runner.knobs import Knobs, StaticConfig
@@ -83,7 +82,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
     partition = static.partition
     member = negotiation.membership(partition, static.num_objectives)
     algorithm = static.algorithm
-    vary = variation.make_variation(static.variation)
+    vary = static.variation.apply
     raw_scale = problem.hv_scale
     refiner = None if static.moppo is None else moppo_lib.make_refiner(static.moppo, problem, partition)
 
@@ -172,7 +171,7 @@ def make_engine(static: StaticConfig, problem: Problem) -> Engine:
 
     def step(state: EvolutionState, key, knobs: Knobs):
         key_var, key_eval = jax.random.split(key)
-        offspring = vary(key_var, state.population, knobs.params, bounds(knobs))
+        offspring = vary(key_var, state.population, state.fitness, knobs.params.variation, bounds(knobs))
         if refiner is not None:
             # MOPPO (docs/method.md §10): refine a subset of Q before it is evaluated. Its key is
             # folded from the generation's, so DE draws the offspring every algorithm would.

@@ -12,7 +12,7 @@ for the MOPPO hybrid only, PPO's (``ppo.PPOParams``: learning rate, clip, γ, λ
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Tuple
+from typing import Any, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +23,9 @@ from mppn_jax import algorithms
 from mppn_jax.algorithms import Algorithm
 from mppn_jax.rl.moppo import MoppoStatic
 from mppn_jax.rl.ppo import PPOParams, PPOStatic
-from mppn_jax.runner.config import SBX_DEFAULT_BOX, Config, _fail
+from mppn_jax import variation as variation_lib
+from mppn_jax.runner.config import Config, _fail
+from mppn_jax.variation import Variation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +40,7 @@ class StaticConfig:
     archive_size: int
     duplicate_tol: float
     clip: bool
-    variation: str = "de"
+    variation: Variation = variation_lib.get("de")
     obs_norm: bool = False
     observation_size: int = 0
     moppo: Optional[MoppoStatic] = None  # the MOPPO hybrid's structure (docs/method.md §10), else None
@@ -48,13 +50,7 @@ class StaticConfig:
 class AlgorithmParams:
     """The algorithm's numeric parameters (variation, negotiation, metric weights)."""
 
-    F: jax.Array
-    CR: jax.Array
-    sigma: jax.Array
-    sbx_eta: jax.Array
-    sbx_prob: jax.Array
-    pm_eta: jax.Array
-    pm_prob: jax.Array
+    variation: Any  # the variation operator's own knobs (``Variation.knobs``: DE's F and CR, ...)
     delta_epsilon: jax.Array
     epsilon_min: jax.Array  # (K,)
     epsilon_max: jax.Array  # (K,)
@@ -100,7 +96,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
             size, ε bounds out of order, or ``obs_norm`` on a problem without observations.
     """
     if not config.is_resolved:
-        config = config.with_defaults(problem.info.get("recommended"))
+        config = config.with_defaults(problem.recommended)
     if config.obs_norm and problem.evaluate_normalised is None:
         _fail("obs_norm", config.obs_norm, f"false for {problem.name!r}, which has no observations to normalise")
     k = problem.num_parties
@@ -154,12 +150,14 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
     if weights.shape != (k,):
         _fail("metric_weights", config.metric_weights, f"None or exactly {k} numbers")
     tau = config.population_size / 2 if config.tau is None else config.tau
+    vary = variation_lib.get(config.variation)
+    vary.check(config)
     if problem.bounds is not None:
         clip, lo, hi = True, problem.bounds[0], problem.bounds[1]
     elif config.param_clip is not None:
         clip, lo, hi = True, np.array([-config.param_clip]), np.array([config.param_clip])
-    elif config.variation == "sbx":
-        clip, lo, hi = True, np.array([-SBX_DEFAULT_BOX]), np.array([SBX_DEFAULT_BOX])
+    elif vary.default_box is not None:
+        clip, lo, hi = True, np.array([-vary.default_box]), np.array([vary.default_box])
     else:
         clip, lo, hi = False, np.zeros((1,)), np.zeros((1,))
     algorithm = algorithms.with_fill(algorithms.get(config.algorithm), config.fill)
@@ -175,21 +173,14 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         archive_size=config.archive_size,
         duplicate_tol=float(config.duplicate_tol),
         clip=clip,
-        variation=config.variation,
+        variation=vary,
         obs_norm=bool(config.obs_norm),
         observation_size=int(problem.observation_size) if config.obs_norm else 0,
         moppo=moppo,
     )
-    pm_prob = config.pm_prob if config.pm_prob is not None else min(0.5, 1.0 / problem.num_params)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     params = AlgorithmParams(
-        F=f32(config.F),
-        CR=f32(config.CR),
-        sigma=f32(config.sigma),
-        sbx_eta=f32(config.sbx_eta),
-        sbx_prob=f32(config.sbx_prob),
-        pm_eta=f32(config.pm_eta),
-        pm_prob=f32(pm_prob),
+        variation=vary.knobs(config, problem.num_params),
         delta_epsilon=f32(config.delta_epsilon),
         epsilon_min=f32(eps_min),
         epsilon_max=f32(eps_max),
@@ -238,10 +229,10 @@ def _moppo_static(config: Config, problem, algorithm: Algorithm) -> Optional[Mop
     if problem.env is None or problem.policy is None:
         _fail("algorithm", algorithm.name, f"one without policy gradients for {problem.name!r}, which has no env "
               "for PPO to step (mppn_moppo needs an env problem)")
-    if config.variation != "de":
-        _fail("variation", config.variation, f"'de' with algorithm {algorithm.name!r} (its subset rule pairs "
+    if variation_lib.name_of(config.variation) != "de":
+        _fail("variation", variation_lib.name_of(config.variation), f"'de' with algorithm {algorithm.name!r} (its subset rule pairs "
               "offspring i with DE target i)")
-    horizon = int(problem.info["horizon"])
+    horizon = int(problem.horizon)
     ppo_horizon = min(horizon, DEFAULT_PPO_HORIZON) if config.ppo_horizon is None else config.ppo_horizon
     if ppo_horizon > horizon:
         _fail("ppo_horizon", config.ppo_horizon, f"None or an integer in [1, {horizon}] (the run's horizon)")

@@ -85,8 +85,9 @@ class Result:
                 "high": np.asarray(p.high).tolist(),
                 "hv_units": "raw" if p.report_raw_units else "normalised",
                 "num_params": p.num_params,
-                **{k: v for k, v in p.info.items() if isinstance(v, (int, float, str))},
-                **({"solver": p.info["solver"]} if "solver" in p.info else {}),  # MP-MuJoCo solver settings
+                **({} if p.horizon is None else {"horizon": p.horizon, "episodes_per_member": p.episodes_per_member,
+                                                 "policy": p.policy_kind, "shardable": p.shardable}),
+                **({} if p.solver is None else {"solver": dict(p.solver)}),  # MP-MuJoCo solver settings
             },
             "final": _jsonable(self.final),
             "history": _jsonable(self.history),
@@ -211,7 +212,7 @@ def build_result(config: Config, problem: Problem, static, knobs, front_fn, stat
     # first), then N offspring per generation; env steps = episodes x T.
     episodes = (int(st.generation) + (2 if static.obs_norm else 1)) * config.population_size * config.episodes_per_member
     final["episodes"] = episodes
-    de_steps = episodes * int(problem.info["horizon"]) if "horizon" in problem.info else None
+    de_steps = None if problem.horizon is None else episodes * int(problem.horizon)
     # The MOPPO hybrid's PPO rollouts (docs/method.md §10): a fixed number per generation, every
     # one counted in the run's total, and reported apart from the evaluations' (DE's).
     ppo_steps = 0 if static.moppo is None else int(st.generation) * static.moppo.ppo.steps_per_call

@@ -11,6 +11,15 @@ from typing import Optional, Tuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
+
+from mppn_jax.variation.base import Variation
+
+
+@struct.dataclass
+class DEKnobs:
+    F: jax.Array  # mutation factor
+    CR: jax.Array  # crossover rate
 
 
 def sample_donor_indices(key: jax.Array, population_size: int) -> jax.Array:
@@ -82,3 +91,11 @@ def de_rand_1_bin(
     if bounds is not None:
         trial = jnp.clip(trial, bounds[0], bounds[1])
     return trial
+
+
+VARIATION = Variation(
+    name="de",
+    apply=lambda key, population, fitness, knobs, bounds: de_rand_1_bin(key, population, knobs.F, knobs.CR, bounds),
+    knobs=lambda config, num_params: DEKnobs(jnp.asarray(config.F, jnp.float32), jnp.asarray(config.CR, jnp.float32)),
+    fields=("F", "CR"),
+)
