@@ -1,29 +1,24 @@
-"""Run configuration: one frozen, JSON-serialisable ``Config``, validated before anything compiles.
+"""Run configuration: one frozen, JSON-serialisable ``Config`` of five self-validating parts
+(``config_parts``), validated before anything compiles.
 
-``Config`` is what users write (Python, CLI, ``--config FILE``); ``knobs.resolve`` checks it
-against the problem and splits it into static structure and numeric knobs.
+``Config`` is what users write (Python, CLI, ``--config FILE``), by flat field names;
+``knobs.resolve`` checks it against the problem and splits it into static structure and
+numeric knobs.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
-from typing import Any, Dict, Optional, Tuple, Union
+from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
 from mppn_jax import algorithms
-from mppn_jax.algorithms import Algorithm
-from mppn_jax.errors import ConfigError
-from mppn_jax.core.negotiation import RELAX_RING
-from mppn_jax.core.sorting import DUPLICATE_TOL
-from mppn_jax.rl.policy import ACTIVATIONS, POLICIES
 from mppn_jax import variation as variation_lib
-from mppn_jax.variation import Variation
-
-Reference = Union[str, Tuple[float, ...]]
-PerParty = Union[float, Tuple[float, ...]]
+from mppn_jax.errors import ConfigError
+from mppn_jax.runner.config_parts import (REFERENCES, RELAXATIONS, NegotiationSpec, PerParty, PolicySpec, PPOSpec,
+                                          Reference, RunSpec, VariationSpec, as_tuple, fail)
 
 
 # Fields whose default depends on the env family (``None`` in ``Config``): an env's
@@ -31,20 +26,40 @@ PerParty = Union[float, Tuple[float, ...]]
 # an MLP on raw observations, DE/rand/1/bin at F = 0.5, CR = 0.9).
 PAPER_SETTINGS: Dict[str, Any] = {"policy": "mlp", "obs_norm": False, "variation": "de", "F": 0.5, "CR": 0.9}
 FAMILY_DEFAULTS: Dict[str, Any] = {**PAPER_SETTINGS, "sigma": 0.02}
-# How a relaxed ε comes back (docs/method.md §3, D19; SPEC revision 3 §3, rule 3).
-RELAXATIONS = ("expire", "ceiling", "ratchet")
 # What a run written before ``Config.relaxation`` existed (SPEC revision 2) relaxed by.
 LEGACY_RELAXATION = "ratchet"
-REFERENCES = ("ideal", "initial")
 
 
-def _fail(field: str, value: Any, allowed: str) -> None:
-    raise ConfigError(f"config.{field}: got {value!r}; allowed: {allowed}")
+_fail = fail  # the one-line error of a bad field (knobs.py raises it too)
 
 
-@dataclasses.dataclass(frozen=True)
+PARTS = (("run_spec", RunSpec), ("policy_spec", PolicySpec), ("variation_spec", VariationSpec),
+         ("negotiation_spec", NegotiationSpec), ("ppo_spec", PPOSpec))
+# Each flat field name -> the part that holds it.
+OWNER: Dict[str, str] = {f.name: part for part, cls in PARTS for f in dataclasses.fields(cls)}
+# The flat fields in the order results.json and checkpoints have always listed them.
+FIELDS: Tuple[str, ...] = (
+    "env", "env_options", "algorithm", "population_size", "generations", "horizon",
+    "episodes_per_member", "seed", "hidden_sizes", "activation", "init_scale", "policy", "obs_norm",
+    "variation", "F", "CR", "sigma", "sbx_eta", "sbx_prob", "pm_eta", "pm_prob", "param_clip",
+    "epsilon_init", "delta_epsilon", "epsilon_min", "epsilon_max", "tau", "reference", "fill",
+    "relaxation", "relax_window", "metric_weights", "constraint_thresholds", "hard_constraints",
+    "jain_alpha", "duplicate_tol", "archive_size", "checkpoint_every", "progress", "count_flops",
+    "tensorboard", "moppo_members", "moppo_subset", "moppo_party", "ppo_iterations", "ppo_envs",
+    "ppo_horizon", "ppo_epochs", "ppo_minibatches", "ppo_learning_rate", "ppo_clip", "ppo_gamma",
+    "ppo_lambda", "ppo_max_grad_norm", "ppo_value_coef", "ppo_entropy_coef", "ppo_init_log_std",
+)
+
+
+@dataclasses.dataclass(frozen=True, init=False)
 class Config:
     """Everything that defines an MPPN-MORL run. Defaults follow docs/method.md §3 and §5.
+
+    A ``Config`` is five frozen parts (``config_parts``): ``run_spec``, ``policy_spec``,
+    ``variation_spec``, ``negotiation_spec`` and ``ppo_spec``, each validating its own fields.
+    It is built and read by the flat field names below, as results.json, checkpoints and the
+    CLI name them: ``Config(env="mp_ftn", F=0.3)``, ``config.F``, ``config.replace(F=0.4)``;
+    ``Config(variation_spec=VariationSpec(...))`` sets a whole part.
 
     Attributes:
         env: env name (``envs.registered_names()``) or a test problem (``zdt1``, ``dtlz2``).
@@ -141,255 +156,79 @@ class Config:
     ``de_env_steps``).
     """
 
-    env: str = "mp_cargorobot"
-    env_options: Dict[str, Any] = dataclasses.field(default_factory=dict)
-    algorithm: Union[str, Algorithm] = "mppn"
-    population_size: int = 32
-    generations: int = 50
-    horizon: Optional[int] = None
-    episodes_per_member: int = 1
-    seed: int = 0
-    hidden_sizes: Tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    init_scale: float = 1.0
-    policy: Optional[str] = None
-    obs_norm: Optional[bool] = None
-    variation: Union[None, str, Variation] = None
-    F: Optional[float] = None
-    CR: Optional[float] = None
-    sigma: Optional[float] = None
-    sbx_eta: float = 15.0
-    sbx_prob: float = 0.9
-    pm_eta: float = 20.0
-    pm_prob: Optional[float] = None
-    param_clip: Optional[float] = None
-    epsilon_init: PerParty = 0.5
-    delta_epsilon: float = 0.9
-    epsilon_min: PerParty = 0.01
-    epsilon_max: PerParty = 1.0
-    tau: Optional[float] = None
-    reference: Union[str, Tuple[Reference, ...]] = "ideal"
-    fill: str = "rank"
-    relaxation: str = "expire"
-    relax_window: int = 10
-    metric_weights: Optional[Tuple[float, ...]] = None
-    constraint_thresholds: Optional[Tuple[float, ...]] = None
-    hard_constraints: bool = False
-    jain_alpha: float = 0.1
-    duplicate_tol: float = DUPLICATE_TOL
-    archive_size: int = 256
-    checkpoint_every: int = 10
-    progress: bool = True
-    count_flops: bool = False
-    tensorboard: bool = False
-    moppo_members: int = 8
-    moppo_subset: str = "consensus"
-    moppo_party: str = "least_improved"
-    ppo_iterations: int = 2
-    ppo_envs: int = 4
-    ppo_horizon: Optional[int] = None
-    ppo_epochs: int = 4
-    ppo_minibatches: int = 4
-    ppo_learning_rate: float = 3e-4
-    ppo_clip: float = 0.2
-    ppo_gamma: float = 0.99
-    ppo_lambda: float = 0.95
-    ppo_max_grad_norm: float = 0.5
-    ppo_value_coef: float = 0.5
-    ppo_entropy_coef: float = 0.0
-    ppo_init_log_std: float = -1.0
+    run_spec: RunSpec
+    policy_spec: PolicySpec
+    variation_spec: VariationSpec
+    negotiation_spec: NegotiationSpec
+    ppo_spec: PPOSpec
 
-    def __post_init__(self):
-        # Normalise container types so the config is hashable and JSON round-trips.
-        object.__setattr__(self, "env_options", dict(self.env_options or {}))
-        object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
-        for name in ("epsilon_init", "epsilon_min", "epsilon_max"):
-            v = getattr(self, name)
-            if isinstance(v, (list, tuple)):
-                object.__setattr__(self, name, tuple(v))
-        if isinstance(self.reference, (list, tuple)):
-            object.__setattr__(
-                self,
-                "reference",
-                tuple(r if isinstance(r, str) else tuple(float(x) for x in r) for r in self.reference),
-            )
-        if isinstance(self.metric_weights, (list, tuple)):
-            object.__setattr__(self, "metric_weights", tuple(self.metric_weights))
-        if isinstance(self.constraint_thresholds, (list, tuple)):
-            object.__setattr__(self, "constraint_thresholds", tuple(self.constraint_thresholds))
+    def __init__(self, run_spec: Optional[RunSpec] = None, policy_spec: Optional[PolicySpec] = None,
+                 variation_spec: Optional[VariationSpec] = None, negotiation_spec: Optional[NegotiationSpec] = None,
+                 ppo_spec: Optional[PPOSpec] = None, **fields):
+        unknown = sorted(set(fields) - set(OWNER))
+        if unknown:
+            raise ConfigError(f"config: unknown field(s) {unknown}; allowed: {sorted(OWNER)}")
+        given = {"run_spec": run_spec, "policy_spec": policy_spec, "variation_spec": variation_spec,
+                 "negotiation_spec": negotiation_spec, "ppo_spec": ppo_spec}
+        for part, cls in PARTS:
+            mine = {k: v for k, v in fields.items() if OWNER[k] == part}
+            base = given[part]
+            if base is not None and not isinstance(base, cls):
+                raise ConfigError(f"config.{part}: got {type(base).__name__}; allowed: a {cls.__name__}")
+            value = (cls(**mine) if base is None else dataclasses.replace(base, **mine)) if mine or base is None else base
+            object.__setattr__(self, part, value)
         self.validate_fields()
+
+    def __getattr__(self, name: str):
+        # Only for names that are not attributes: the flat fields live in the parts.
+        part = OWNER.get(name)
+        if part is None or part not in self.__dict__:
+            raise AttributeError(f"'Config' object has no attribute {name!r}")
+        return getattr(self.__dict__[part], name)
 
     # ---- validation that needs no problem --------------------------------------------------
     def validate_fields(self) -> None:
-        """Check every field that can be checked without building the env."""
-
-        def is_int(v):
-            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-
-        def is_num(v):
-            return isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) and math.isfinite(v)
-
-        if not isinstance(self.env, str) or not self.env:
-            _fail("env", self.env, "a registered env or test-problem name")
-        algorithm = algorithms.get(self.algorithm)  # ConfigError naming the registered ones
-        if not is_int(self.population_size) or self.population_size < 4:
-            _fail("population_size", self.population_size, "an integer >= 4")
-        if not is_int(self.generations) or self.generations < 1:
-            _fail("generations", self.generations, "an integer >= 1")
-        if self.horizon is not None and (not is_int(self.horizon) or self.horizon < 1):
-            _fail("horizon", self.horizon, "None or an integer >= 1")
-        if not is_int(self.episodes_per_member) or self.episodes_per_member < 1:
-            _fail("episodes_per_member", self.episodes_per_member, "an integer >= 1")
-        if not is_int(self.seed) or not (0 <= self.seed < 2**32):
-            _fail("seed", self.seed, "an integer in [0, 2**32)")
-        if not self.hidden_sizes or not all(is_int(h) and h >= 1 for h in self.hidden_sizes):
-            _fail("hidden_sizes", self.hidden_sizes, "a non-empty sequence of integers >= 1")
-        if self.activation not in ACTIVATIONS:
-            _fail("activation", self.activation, " | ".join(sorted(ACTIVATIONS)))
-        if not is_num(self.init_scale) or self.init_scale <= 0:
-            _fail("init_scale", self.init_scale, "a number > 0")
-        if self.policy is not None and self.policy not in POLICIES:
-            _fail("policy", self.policy, "None (the env's recommendation) | " + " | ".join(POLICIES))
-        if self.obs_norm is not None and not isinstance(self.obs_norm, bool):
-            _fail("obs_norm", self.obs_norm, "None (the env's recommendation) | true | false")
-        if self.variation is not None:
-            variation_lib.get(self.variation)  # ConfigError naming the registered ones
-        if self.F is not None and (not is_num(self.F) or not (0 < self.F <= 2)):
-            _fail("F", self.F, "None or a number in (0, 2]")
-        if self.CR is not None and (not is_num(self.CR) or not (0 <= self.CR <= 1)):
-            _fail("CR", self.CR, "None or a number in [0, 1]")
-        if self.sigma is not None and (not is_num(self.sigma) or self.sigma <= 0):
-            _fail("sigma", self.sigma, "None or a number > 0")
-        for name in ("sbx_eta", "pm_eta"):
-            if not is_num(getattr(self, name)) or getattr(self, name) <= 0:
-                _fail(name, getattr(self, name), "a number > 0")
-        if not is_num(self.sbx_prob) or not (0 <= self.sbx_prob <= 1):
-            _fail("sbx_prob", self.sbx_prob, "a number in [0, 1]")
-        if self.pm_prob is not None and (not is_num(self.pm_prob) or not (0 <= self.pm_prob <= 1)):
-            _fail("pm_prob", self.pm_prob, "None (= min(0.5, 1/D)) or a number in [0, 1]")
-        if self.param_clip is not None and (not is_num(self.param_clip) or self.param_clip <= 0):
-            _fail("param_clip", self.param_clip, "None or a number > 0")
-        for name in ("epsilon_init", "epsilon_min", "epsilon_max"):
-            v = getattr(self, name)
-            vals = v if isinstance(v, tuple) else (v,)
-            if not vals or not all(is_num(x) and x >= 0 for x in vals):
-                _fail(name, v, "a number >= 0 or one such number per party")
-        if not all(x <= 1 for x in _as_tuple(self.epsilon_init)):
-            _fail("epsilon_init", self.epsilon_init, "values in [0, 1]")
-        if not is_num(self.delta_epsilon) or not (0 < self.delta_epsilon < 1):
-            _fail("delta_epsilon", self.delta_epsilon, "a number in (0, 1)")
-        if self.tau is not None and (not is_num(self.tau) or self.tau < 0):
-            _fail("tau", self.tau, "None (= population_size / 2) or a number >= 0")
-        if isinstance(self.reference, str):
-            if self.reference not in REFERENCES:
-                _fail("reference", self.reference,
-                      "'ideal' | 'initial' or one entry per party ('ideal', 'initial' or a target vector)")
-        elif not isinstance(self.reference, tuple) or not self.reference:
-            _fail("reference", self.reference,
-                  "'ideal' | 'initial' or one entry per party ('ideal', 'initial' or a target vector)")
-        else:
-            for r in self.reference:
-                if isinstance(r, str) and r not in REFERENCES:
-                    _fail("reference", self.reference, "entries 'ideal', 'initial' or a tuple of finite numbers")
-                if not isinstance(r, str) and not all(is_num(x) for x in r):
-                    _fail("reference", self.reference, "entries 'ideal' or a tuple of finite numbers")
-        if self.fill not in algorithms.FILLS:
-            _fail("fill", self.fill, " | ".join(algorithms.FILLS))
-        if self.relaxation not in RELAXATIONS:
-            _fail("relaxation", self.relaxation, " | ".join(RELAXATIONS))
-        if not is_int(self.relax_window) or not (1 <= self.relax_window <= RELAX_RING):
-            _fail("relax_window", self.relax_window, f"an integer in [1, {RELAX_RING}]")
-        if self.metric_weights is not None and not all(is_num(w) and w >= 0 for w in self.metric_weights):
-            _fail("metric_weights", self.metric_weights, "None or one number >= 0 per party")
-        if self.constraint_thresholds is not None and (
-            not isinstance(self.constraint_thresholds, tuple) or not all(is_num(x) for x in self.constraint_thresholds)
-        ):
-            _fail("constraint_thresholds", self.constraint_thresholds, "None or one finite number per safety objective")
-        if not isinstance(self.hard_constraints, bool):
-            _fail("hard_constraints", self.hard_constraints, "true | false")
+        """The checks that span two parts (each part checked its own fields when it was built)."""
+        algorithm = algorithms.get(self.algorithm)
         if self.hard_constraints and algorithm.negotiate is not algorithms.negotiate_epsilon:
-            _fail("hard_constraints", self.hard_constraints,
-                  f"false with algorithm {algorithm.name!r} (true needs one that negotiates ε, e.g. 'mppn')")
-        if not is_num(self.jain_alpha) or self.jain_alpha <= 0:
-            _fail("jain_alpha", self.jain_alpha, "a number > 0")
-        if not is_num(self.duplicate_tol) or self.duplicate_tol < 0:
-            _fail("duplicate_tol", self.duplicate_tol, "a number >= 0")
-        if not is_int(self.archive_size) or self.archive_size < 1:
-            _fail("archive_size", self.archive_size, "an integer >= 1")
-        if not is_int(self.checkpoint_every) or self.checkpoint_every < 0:
-            _fail("checkpoint_every", self.checkpoint_every, "an integer >= 0 (0 = only at the end)")
-        if not isinstance(self.progress, bool):
-            _fail("progress", self.progress, "true | false")
-        if not isinstance(self.count_flops, bool):
-            _fail("count_flops", self.count_flops, "true | false")
-        if not isinstance(self.tensorboard, bool):
-            _fail("tensorboard", self.tensorboard, "true | false")
-        self._validate_moppo(algorithm, is_int, is_num)
-
-    def _validate_moppo(self, algorithm, is_int, is_num) -> None:
-        """The MOPPO hybrid's fields (docs/method.md §10)."""
-        from mppn_jax.rl.moppo import PARTY_CHOICES, SUBSETS
-
-        if not is_int(self.moppo_members) or self.moppo_members < 1:
-            _fail("moppo_members", self.moppo_members, "an integer >= 1")
+            fail("hard_constraints", self.hard_constraints,
+                 f"false with algorithm {algorithm.name!r} (true needs one that negotiates ε, e.g. 'mppn')")
         if algorithm.policy_gradient and self.moppo_members > self.population_size:
-            _fail("moppo_members", self.moppo_members, f"an integer in [1, population_size = {self.population_size}]")
+            fail("moppo_members", self.moppo_members, f"an integer in [1, population_size = {self.population_size}]")
         if algorithm.policy_gradient and self.count_flops:
             # XLA's cost analysis counts a loop body once, and PPO's loops (rounds, epochs,
             # minibatches, segment steps) have no correction: the count would be far too low.
-            _fail("count_flops", self.count_flops, f"false with algorithm {algorithm.name!r} (its PPO loops are not counted)")
-        if self.moppo_subset not in SUBSETS:
-            _fail("moppo_subset", self.moppo_subset, " | ".join(SUBSETS))
-        if self.moppo_party not in PARTY_CHOICES:
-            _fail("moppo_party", self.moppo_party, " | ".join(PARTY_CHOICES))
-        for name in ("ppo_iterations", "ppo_envs", "ppo_epochs", "ppo_minibatches"):
-            if not is_int(getattr(self, name)) or getattr(self, name) < 1:
-                _fail(name, getattr(self, name), "an integer >= 1")
-        if self.ppo_horizon is not None and (not is_int(self.ppo_horizon) or self.ppo_horizon < 1):
-            _fail("ppo_horizon", self.ppo_horizon, "None (= min(horizon, 128)) or an integer >= 1")
-        for name, ok, allowed in (
-            ("ppo_learning_rate", lambda v: v > 0, "a number > 0"),
-            ("ppo_clip", lambda v: 0 < v < 1, "a number in (0, 1)"),
-            ("ppo_gamma", lambda v: 0 < v < 1, "a number in (0, 1)"),
-            ("ppo_lambda", lambda v: 0 <= v <= 1, "a number in [0, 1]"),
-            ("ppo_max_grad_norm", lambda v: v > 0, "a number > 0"),
-            ("ppo_value_coef", lambda v: v >= 0, "a number >= 0"),
-            ("ppo_entropy_coef", lambda v: v >= 0, "a number >= 0"),
-            ("ppo_init_log_std", lambda v: True, "a finite number"),
-        ):
-            v = getattr(self, name)
-            if not is_num(v) or not ok(v):
-                _fail(name, v, allowed)
+            fail("count_flops", self.count_flops, f"false with algorithm {algorithm.name!r} (its PPO loops are not counted)")
 
     # ---- validation against the problem ----------------------------------------------------
     def per_party(self, name: str, num_parties: int) -> np.ndarray:
         """Broadcast a per-party field to ``(K,)``, checking its length."""
         v = getattr(self, name)
-        vals = _as_tuple(v)
+        vals = as_tuple(v)
         if len(vals) == 1:
             vals = vals * num_parties
         if len(vals) != num_parties:
-            _fail(name, v, f"one number or exactly {num_parties} (one per party)")
+            fail(name, v, f"one number or exactly {num_parties} (one per party)")
         return np.asarray(vals, np.float32)
 
     def to_dict(self) -> Dict[str, Any]:
-        """JSON-ready dict (tuples become lists)."""
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        """JSON-ready dict of the flat fields (tuples become lists)."""
+        d = {name: getattr(self, name) for name in FIELDS}
         d["algorithm"] = algorithms.name_of(self.algorithm)
         d["variation"] = None if self.variation is None else variation_lib.name_of(self.variation)
         return json.loads(json.dumps(d))
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any]) -> "Config":
-        """Build from a dict (e.g. a JSON file); unknown keys are an error."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"config: unknown field(s) {unknown}; allowed: {sorted(names)}")
+        """Build from a dict of flat fields (a JSON file, results.json's ``config``); unknown
+        keys are an error."""
         return cls(**d)
 
     def replace(self, **changes) -> "Config":
-        return dataclasses.replace(self, **changes)
+        """This config with the given flat fields (or whole parts) changed."""
+        parts = {part: getattr(self, part) for part, _ in PARTS}
+        parts.update({k: changes.pop(k) for k in list(changes) if k in parts})
+        return Config(**parts, **changes)
 
     def with_defaults(self, recommended: Optional[Dict[str, Any]] = None) -> "Config":
         """This config with every env-family field that is ``None`` filled in: first from
@@ -410,5 +249,5 @@ class Config:
         return all(getattr(self, k) is not None for k in FAMILY_DEFAULTS)
 
 
-def _as_tuple(v) -> tuple:
-    return tuple(v) if isinstance(v, (tuple, list)) else (v,)
+
+_as_tuple = as_tuple

@@ -150,7 +150,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
     if weights.shape != (k,):
         _fail("metric_weights", config.metric_weights, f"None or exactly {k} numbers")
     tau = config.population_size / 2 if config.tau is None else config.tau
-    vary = variation_lib.get(config.variation)
+    vary = config.variation_spec.operator()
     vary.check(config)
     if problem.bounds is not None:
         clip, lo, hi = True, problem.bounds[0], problem.bounds[1]
@@ -200,16 +200,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         clip_low=f32(lo),
         clip_high=f32(hi),
     )
-    ppo = None if moppo is None else PPOParams(
-        learning_rate=f32(config.ppo_learning_rate),
-        clip=f32(config.ppo_clip),
-        gamma=f32(config.ppo_gamma),
-        lam=f32(config.ppo_lambda),
-        max_grad_norm=f32(config.ppo_max_grad_norm),
-        value_coef=f32(config.ppo_value_coef),
-        entropy_coef=f32(config.ppo_entropy_coef),
-        init_log_std=f32(config.ppo_init_log_std),
-    )
+    ppo = None if moppo is None else config.ppo_spec.params()
     return static, Knobs(params, tables, ppo), eps_init
 
 
