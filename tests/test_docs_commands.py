@@ -159,8 +159,8 @@ def test_every_documented_command_is_checked_somewhere():
 
 
 def _shrunk_snippet(code):
-    # the render examples show 100 steps, so this run keeps a horizon of 100
-    for name, value in {**SMALL, "horizon": 100}.items():
+    # the render examples show 60 steps, so this run keeps a horizon of 60
+    for name, value in {**SMALL, "horizon": 60}.items():
         code, n = re.subn(rf"\b{name}=\d+", f"{name}={value}", code)
         if n == 0 and name == "horizon":
             code = code.replace("seed=0)", f"seed=0, horizon={value})")
@@ -278,9 +278,9 @@ def test_render_commands_write_the_videos_they_name(docs_dir):
     _run_block("docs/policies.md", "pick --run runs/cheetah")
     _run_block("docs/policies.md", "render --policy")
     frames = iio.imread("cheetah.mp4", index=None)  # (frames, height, width, 3)
-    assert frames.shape[0] == 100 + 1 and frames.shape[2] >= 2 * 320  # two tiles, t = 0 … T (stride 1)
+    assert frames.shape[0] == 60 + 1 and frames.shape[2] >= 2 * 320  # two tiles, t = 0 … T (stride 1)
     with Image.open("clip.gif") as gif:
-        assert gif.size[0] == 480 and gif.size[1] > 360 and gif.n_frames == 100 + 1
+        assert gif.size[0] == 480 and gif.size[1] > 360 and gif.n_frames == 60 + 1
     namespace = {}
     block = next(b for _, b, _ in _blocks(os.path.join(ROOT, "docs", "policies.md"), ("python",)) if "render(" in b)
     exec(block, namespace)
