@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 import mppn_jax
-from mppn_jax import cli
+from mppn_jax import build_problem, cli
 from mppn_jax.core import obs_norm
-from mppn_jax.runner.build import build_problem, make_env
 from mppn_jax.runner.config import Config, ConfigError
 from mppn_jax.rl.policy import make_policy
 from mppn_jax.tools.policy_file import evaluation_key, find_generation, load_policy, replay, trace
@@ -168,7 +168,7 @@ def test_load_policy_act_is_the_engines_policy(run, picked):
     out, result, _, z = run
     pol = load_policy(os.path.join(picked[0], "policy_0.npz"))
     i = pol.meta["index"]
-    env = make_env(result.config)
+    env = envs.make(result.config.env, **result.config.env_options)
     engine_pol = make_policy(env.observation_size, env.action_size, env.num_actions, result.config.hidden_sizes,
                              result.config.activation, result.config.policy)
     theta = jnp.asarray(z["params"][i])

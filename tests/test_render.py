@@ -26,7 +26,6 @@ from envs.mujoco_base import physics_from_mujoco
 from envs import gl
 from mppn_jax import cli
 from mppn_jax.tools import captions
-from mppn_jax.runner.build import make_env
 from mppn_jax.runner.config import Config, ConfigError
 from mppn_jax.tools.pick import Member, RunData
 from mppn_jax.rl.policy import make_policy
@@ -42,7 +41,7 @@ def _policy_file(path, env_name, seed, horizon=T):
     """A policy file of random θ and a random normaliser, written by ``save_policy``."""
     options = {"backend": "mujoco"} if env_name in envs.MUJOCO_ENVS else {}
     cfg = Config(env=env_name, horizon=horizon, env_options=options, policy="mlp", obs_norm=True).to_dict()
-    env = make_env(Config.from_dict(cfg))
+    env = envs.make(env_name, **options)
     pol = make_policy(env.observation_size, env.action_size, env.num_actions, tuple(cfg["hidden_sizes"]),
                       cfg["activation"], cfg["policy"])
     rng = np.random.default_rng(seed)
