@@ -5,6 +5,7 @@ several versions) loads and writes back its own values; checkpoints written by e
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import json
 import os
@@ -107,3 +108,32 @@ def test_a_checkpoint_of_an_earlier_version_resumes_to_todays_uninterrupted_run(
     chex.assert_trees_all_equal((resumed.population, resumed.fitness, resumed.history),
                                 (fresh.population, fresh.fitness, fresh.history))
     assert np.asarray(resumed.history["mphv"]).shape == (4,)
+
+
+def test_the_negotiation_part_builds_its_own_knobs_golden():
+    """Hand-computed: party 0 = objective 0 (low 0, high 2), party 1 = objectives 1, 2 (low 1,
+    high 5). ε_init (0.4, 0.2), party 1's reference the raw target (3, 5) -> normalised (0.5, 1),
+    thresholds (2, 3) -> (0.25, 0.5), the ceiling rule (relax_cap = ε_init), N = 10 -> τ = 5."""
+    import jax.numpy as jnp
+
+    from mppn_jax import function_problem
+
+    problem = function_problem(lambda x: jnp.stack([x[0], x[1], x[1]]), num_params=2, partition=((0,), (1, 2)),
+                               low=(0.0, 1.0, 1.0), high=(2.0, 5.0, 5.0))
+    part = NegotiationSpec(epsilon_init=(0.4, 0.2), epsilon_min=0.1, reference=("ideal", (3.0, 5.0)),
+                           constraint_thresholds=(2.0, 3.0), relaxation="ceiling")
+    params, tables, eps_init = part.knobs(problem, population_size=10)
+    np.testing.assert_allclose(eps_init, [0.4, 0.2])
+    np.testing.assert_allclose(params["weights"], [0.6, 0.8])
+    np.testing.assert_allclose(params["relax_cap"], [0.4, 0.2])
+    np.testing.assert_allclose(params["epsilon_min"], [0.1, 0.1])
+    assert float(params["tau"]) == 5.0 and int(params["relax_window"]) == 0  # ceiling: no window
+    np.testing.assert_array_equal(np.asarray(tables["ref_fixed"]), [False, True, True])
+    np.testing.assert_allclose(np.asarray(tables["ref_values"]), [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(np.asarray(tables["thresholds"]), [-np.inf, 0.25, 0.5])
+    # Under hard constraints the safety party's reference is its thresholds and its ε is 0.
+    _, hard, eps_hard = dataclasses.replace(part, hard_constraints=True).knobs(problem, 10)
+    np.testing.assert_allclose(eps_hard, [0.4, 0.0])
+    np.testing.assert_allclose(np.asarray(hard["ref_values"])[1:], [0.25, 0.5])
+    with pytest.raises(ConfigError, match="constraint_thresholds: got \\(2.0,\\); allowed: None or exactly 2 numbers"):
+        NegotiationSpec(constraint_thresholds=(2.0,)).knobs(problem, 10)

@@ -202,14 +202,8 @@ class Config:
 
     # ---- validation against the problem ----------------------------------------------------
     def per_party(self, name: str, num_parties: int) -> np.ndarray:
-        """Broadcast a per-party field to ``(K,)``, checking its length."""
-        v = getattr(self, name)
-        vals = as_tuple(v)
-        if len(vals) == 1:
-            vals = vals * num_parties
-        if len(vals) != num_parties:
-            fail(name, v, f"one number or exactly {num_parties} (one per party)")
-        return np.asarray(vals, np.float32)
+        """Broadcast a per-party field to ``(K,)``, checking its length (``NegotiationSpec``)."""
+        return self.negotiation_spec.per_party(name, num_parties)
 
     def to_dict(self) -> Dict[str, Any]:
         """JSON-ready dict of the flat fields (tuples become lists)."""

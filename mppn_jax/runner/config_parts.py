@@ -320,6 +320,95 @@ class NegotiationSpec:
         if not is_num(self.jain_alpha) or self.jain_alpha <= 0:
             fail("jain_alpha", self.jain_alpha, "a number > 0")
 
+    def per_party(self, name: str, num_parties: int) -> np.ndarray:
+        """Broadcast a per-party field to ``(K,)``, checking its length."""
+        v = getattr(self, name)
+        vals = as_tuple(v)
+        if len(vals) == 1:
+            vals = vals * num_parties
+        if len(vals) != num_parties:
+            fail(name, v, f"one number or exactly {num_parties} (one per party)")
+        return np.asarray(vals, np.float32)
+
+    def knobs(self, problem, population_size: int):
+        """The negotiation's numeric knobs on ``problem``, in its normalised units.
+
+        Returns:
+            ``(params, tables, epsilon_init)``: the ``knobs.AlgorithmParams`` fields of ε's
+            schedule, τ, the relaxation, the metric weights and α; the ``knobs.ProblemTables``
+            fields of the thresholds and references; ``(K,)`` the initial ε (0 for the safety
+            parties under ``hard_constraints``).
+
+        Raises:
+            ConfigError: a per-party field of the wrong length, a reference vector of the wrong
+                size, ε bounds out of order, thresholds of the wrong count.
+        """
+        k = problem.num_parties
+        m = problem.num_objectives
+        eps_init = self.per_party("epsilon_init", k)
+        eps_min = self.per_party("epsilon_min", k)
+        eps_max = self.per_party("epsilon_max", k)
+        if np.any(eps_min > eps_init):
+            fail("epsilon_min", self.epsilon_min, f"values <= epsilon_init {eps_init.tolist()}")
+        if np.any(eps_max < eps_init):
+            fail("epsilon_max", self.epsilon_max, f"values >= epsilon_init {eps_init.tolist()}")
+        refs = self.reference if isinstance(self.reference, tuple) else (self.reference,) * k
+        if len(refs) == 1 and k > 1:
+            refs = refs * k
+        if len(refs) != k:
+            fail("reference", self.reference, f"'ideal' or exactly {k} entries (one per party)")
+        low = np.asarray(problem.low, np.float32)
+        high = np.asarray(problem.high, np.float32)
+        fixed = np.zeros((m,), bool)
+        initial = np.zeros((m,), bool)
+        values = np.zeros((m,), np.float32)
+        for party, r in zip(problem.partition, refs):
+            if isinstance(r, str):
+                initial[list(party)] = r == "initial"
+                continue
+            if len(r) != len(party):
+                fail("reference", self.reference, f"party with objectives {list(party)} needs {len(party)} values")
+            idx = list(party)
+            fixed[idx] = True
+            values[idx] = (np.asarray(r, np.float32) - low[idx]) / (high[idx] - low[idx])
+        weights = (
+            np.asarray(self.metric_weights, np.float32)
+            if self.metric_weights is not None
+            else (1.0 - eps_init).astype(np.float32)
+        )
+        safety = [i for party in problem.partition[1:] for i in party]
+        thresholds = np.full((m,), -np.inf, np.float32)
+        if self.constraint_thresholds is None:
+            thresholds[safety] = 0.5
+        else:
+            if len(self.constraint_thresholds) != len(safety):
+                fail("constraint_thresholds", self.constraint_thresholds,
+                     f"None or exactly {len(safety)} numbers (objectives {safety})")
+            d = np.asarray(self.constraint_thresholds, np.float32)
+            thresholds[safety] = (d - low[safety]) / (high[safety] - low[safety])
+        if self.hard_constraints:
+            # Weights stay 1 − the configured ε_init (the evaluation does not change with the mode).
+            fixed[safety], values[safety], initial[safety] = True, thresholds[safety], False
+            for p in range(1, k):
+                eps_init[p] = eps_min[p] = eps_max[p] = 0.0
+        if weights.shape != (k,):
+            fail("metric_weights", self.metric_weights, f"None or exactly {k} numbers")
+        tau = population_size / 2 if self.tau is None else self.tau
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        params = {
+            "delta_epsilon": f32(self.delta_epsilon),
+            "epsilon_min": f32(eps_min),
+            "epsilon_max": f32(eps_max),
+            "tau": f32(tau),
+            "relax_window": jnp.asarray(self.relax_window if self.relaxation == "expire" else 0, jnp.int32),
+            "relax_cap": f32(eps_init if self.relaxation == "ceiling" else eps_max),
+            "weights": f32(weights),
+            "jain_alpha": f32(self.jain_alpha),
+        }
+        tables = {"thresholds": f32(thresholds), "ref_fixed": jnp.asarray(fixed), "ref_values": f32(values),
+                  "ref_initial": jnp.asarray(initial)}
+        return params, tables, eps_init
+
 
 @dataclasses.dataclass(frozen=True)
 class PPOSpec:

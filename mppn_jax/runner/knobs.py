@@ -99,57 +99,10 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
         config = config.with_defaults(problem.recommended)
     if config.obs_norm and problem.evaluate_normalised is None:
         _fail("obs_norm", config.obs_norm, f"false for {problem.name!r}, which has no observations to normalise")
-    k = problem.num_parties
     m = problem.num_objectives
-    eps_init = config.per_party("epsilon_init", k)
-    eps_min = config.per_party("epsilon_min", k)
-    eps_max = config.per_party("epsilon_max", k)
-    if np.any(eps_min > eps_init):
-        _fail("epsilon_min", config.epsilon_min, f"values <= epsilon_init {eps_init.tolist()}")
-    if np.any(eps_max < eps_init):
-        _fail("epsilon_max", config.epsilon_max, f"values >= epsilon_init {eps_init.tolist()}")
-    refs = config.reference if isinstance(config.reference, tuple) else (config.reference,) * k
-    if len(refs) == 1 and k > 1:
-        refs = refs * k
-    if len(refs) != k:
-        _fail("reference", config.reference, f"'ideal' or exactly {k} entries (one per party)")
     low = np.asarray(problem.low, np.float32)
     high = np.asarray(problem.high, np.float32)
-    fixed = np.zeros((m,), bool)
-    initial = np.zeros((m,), bool)
-    values = np.zeros((m,), np.float32)
-    for party, r in zip(problem.partition, refs):
-        if isinstance(r, str):
-            initial[list(party)] = r == "initial"
-            continue
-        if len(r) != len(party):
-            _fail("reference", config.reference, f"party with objectives {list(party)} needs {len(party)} values")
-        idx = list(party)
-        fixed[idx] = True
-        values[idx] = (np.asarray(r, np.float32) - low[idx]) / (high[idx] - low[idx])
-    weights = (
-        np.asarray(config.metric_weights, np.float32)
-        if config.metric_weights is not None
-        else (1.0 - eps_init).astype(np.float32)
-    )
-    safety = [i for party in problem.partition[1:] for i in party]
-    thresholds = np.full((m,), -np.inf, np.float32)
-    if config.constraint_thresholds is None:
-        thresholds[safety] = 0.5
-    else:
-        if len(config.constraint_thresholds) != len(safety):
-            _fail("constraint_thresholds", config.constraint_thresholds,
-                  f"None or exactly {len(safety)} numbers (objectives {safety})")
-        d = np.asarray(config.constraint_thresholds, np.float32)
-        thresholds[safety] = (d - low[safety]) / (high[safety] - low[safety])
-    if config.hard_constraints:
-        # Weights stay 1 − the configured ε_init (the evaluation does not change with the mode).
-        fixed[safety], values[safety], initial[safety] = True, thresholds[safety], False
-        for p in range(1, k):
-            eps_init[p] = eps_min[p] = eps_max[p] = 0.0
-    if weights.shape != (k,):
-        _fail("metric_weights", config.metric_weights, f"None or exactly {k} numbers")
-    tau = config.population_size / 2 if config.tau is None else config.tau
+    negotiation, negotiation_tables, eps_init = config.negotiation_spec.knobs(problem, config.population_size)
     vary = config.variation_spec.operator()
     vary.check(config)
     if problem.bounds is not None:
@@ -181,25 +134,9 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     params = AlgorithmParams(
         variation=vary.knobs(config, problem.num_params),
-        delta_epsilon=f32(config.delta_epsilon),
-        epsilon_min=f32(eps_min),
-        epsilon_max=f32(eps_max),
-        tau=f32(tau),
-        relax_window=jnp.asarray(config.relax_window if config.relaxation == "expire" else 0, jnp.int32),
-        relax_cap=f32(eps_init if config.relaxation == "ceiling" else eps_max),
-        weights=f32(weights),
-        jain_alpha=f32(config.jain_alpha),
+        **negotiation,
     )
-    tables = ProblemTables(
-        low=f32(low),
-        high=f32(high),
-        thresholds=f32(thresholds),
-        ref_fixed=jnp.asarray(fixed),
-        ref_values=f32(values),
-        ref_initial=jnp.asarray(initial),
-        clip_low=f32(lo),
-        clip_high=f32(hi),
-    )
+    tables = ProblemTables(low=f32(low), high=f32(high), clip_low=f32(lo), clip_high=f32(hi), **negotiation_tables)
     ppo = None if moppo is None else config.ppo_spec.params()
     return static, Knobs(params, tables, ppo), eps_init
 
