@@ -1,30 +1,7 @@
 """MP-FTN: Fruit Tree Navigation (Yang et al. 2019) as a pure-JAX multi-party env (docs/method.md §9).
 
-A full binary tree of depth ``d`` (5, 6 or 7). The agent starts at the root (row 0, col 0);
-action 0 goes left (``col -> 2*col``), action 1 goes right (``col -> 2*col + 1``), and after
-exactly ``d`` actions it reaches a leaf at row ``d``, where the episode ends (``done = 1``).
-The reward is zero at every inner node; on the leaf step (the ``d``-th action, zero-based
-step ``t = d - 1``) it is ``gamma**(d-1) * fruit[col]``, a 6-vector
-(protein, carbs, fats, vitamins, minerals, water: MO-Gymnasium's order). ``aggregation`` is
-``"sum"``, so the episode objective is exactly the discounted fruit of the leaf reached: the
-convention of the Envelope / PD-MORL figures of the paper's Table 2 (``gamma = 0.99``). Steps
-after ``done`` give zero reward and leave the state frozen.
-
-The fruit tables are data (``envs/data/fruit_tree.json``), copied verbatim from MO-Gymnasium's
-``fruit-tree-v0`` (itself from https://github.com/RunzheYang/MORL, synthetic/envs/fruit_tree.py);
-MO-Gymnasium is only used by the tests as an independent oracle, never at runtime.
-
-Parties: objectives 0-2 (protein, carbs, fats) are party 0 ``"macronutrients"``, objectives 3-5
-(vitamins, minerals, water) party 1 ``"micronutrients"`` (docs/method.md §1: 3 + 3 on Fruit Tree; the
-names are descriptive only, the partition is what matters). ``low = 0`` and ``high`` = the
-largest discounted value of that objective over the leaves; ``report_raw_units = True``.
-Every leaf is Pareto-optimal, so ``pareto_front()`` is the full ``(2**d, 6)`` leaf table.
-
-Observation (size ``2*d + 1``, float32): ``concat(one_hot(row, d + 1), path)`` where ``path[k]``
-is -1 if the ``k``-th action taken was left, +1 if it was right, and 0 if that action has not
-been taken yet. Unlike MO-Gymnasium's ``(row, col)`` integer pair, this encoding keeps every
-bit of the path on its own input, so a small MLP policy (argmax of two logits) can represent
-any of the ``2**d`` paths: the decision at row ``r`` may depend on ``r`` and on each earlier bit.
+The whole definition (observation, reset, dynamics, the per-step objective terms and the
+normalisation table) is docs/envs.md, "MP-FTN (`envs/ftn.py`)".
 """
 
 from __future__ import annotations
@@ -74,7 +51,7 @@ def _check_gamma(gamma) -> None:
 
 
 class FruitTreeEnv(Env):
-    """MP-FTN env; see the module docstring.
+    """MP-FTN env; its definition is docs/envs.md, "MP-FTN (`envs/ftn.py`)".
 
     Args:
         depth: tree depth, 5, 6 or 7.
