@@ -48,7 +48,7 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 
 import envs  # noqa: E402
-from mppn_jax.runner.compile import compiler_options  # noqa: E402
+from mppn_jax.runner.prepare import compiler_options  # noqa: E402
 
 TOLERANCE = {"qpos": 1e-3, "qvel": 1e-2}  # the 20-step MJX-vs-C tolerances (tests/test_mujoco_envs.py)
 PERTURBATION = 1e-7

@@ -354,7 +354,7 @@ def measure_rollouts(spec):
 
     import envs
     from mppn_jax import Config, prepare
-    from mppn_jax.runner.compile import compiler_options
+    from mppn_jax.runner.prepare import compiler_options
     from mppn_jax.rl.rollout import env_problem
     from mppn_jax.runner.runfiles import versions
 

@@ -25,7 +25,7 @@ from mppn_jax.runner.config import Config, ConfigError  # noqa: E402
 from mppn_jax.runner.build import build_problem
 from mppn_jax._version import __version__
 from mppn_jax.evolve import evolve
-from mppn_jax.runner.prepare import Run, prepare
+from mppn_jax.runner.prepare import CompileCache, Run, prepare
 from mppn_jax.runner.result import Result
 from mppn_jax.tools.pick import pick
 from mppn_jax.tools.policy_file import load_policy
@@ -33,6 +33,7 @@ from mppn_jax.core.problems import Problem, dtlz2, function_problem, zdt1
 from mppn_jax.tools.render import Movie, render  # mppn_jax.render is the function (the module: mppn_jax.tools.render)
 
 __all__ = [
+    "CompileCache",
     "Config",
     "ConfigError",
     "Movie",

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from mppn_jax.runner.compile import compiler_options
+from mppn_jax.runner.prepare import compiler_options
 
 KEY = jax.random.PRNGKey(0)
 FAST_COMPILE = {**(compiler_options() or {}), "xla_backend_optimization_level": 0,

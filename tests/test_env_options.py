@@ -15,7 +15,7 @@ import envs
 from mppn_jax.cli import main
 from mppn_jax.runner.config import Config, ConfigError
 from mppn_jax import build_problem
-from mppn_jax.runner.compile import CompileCache
+from mppn_jax import CompileCache
 
 ev = importlib.import_module("mppn_jax.evolve")  # the module; ``mppn_jax.evolve`` is also the function
 

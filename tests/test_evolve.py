@@ -218,7 +218,7 @@ def test_invalid_field_rejected_with_its_name(field, value):
     ],
 )
 def test_problem_dependent_errors_before_compilation(monkeypatch, changes, field):
-    from mppn_jax.runner.compile import CompileCache
+    from mppn_jax import CompileCache
 
     def no_compile(*a, **k):
         raise AssertionError("compiled before validating")

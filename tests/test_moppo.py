@@ -311,7 +311,7 @@ def test_bad_values_give_the_one_line_error(field, value):
     ({"env": "zdt1", "obs_norm": False}, "algorithm"),  # no env for PPO to step
 ])
 def test_problem_dependent_errors_before_compiling(monkeypatch, changes, field):
-    from mppn_jax.runner.compile import CompileCache
+    from mppn_jax import CompileCache
 
     def no_compile(*a, **k):
         raise AssertionError("compiled before validating")

@@ -17,7 +17,7 @@ from jax.flatten_util import ravel_pytree
 import envs
 from mppn_jax import Config, ConfigError, evolve, zdt1, prepare
 from mppn_jax.core import obs_norm
-from mppn_jax.runner.compile import CompileCache
+from mppn_jax import CompileCache
 from mppn_jax.rl.policy import make_policy
 
 # Revision 2's settings (before observation normalisation and the rank fill key): what the digests below ran.

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mppn_jax import Config, ConfigError, Run, evolve, prepare, zdt1
-from mppn_jax.runner.compile import CompileCache
+from mppn_jax import CompileCache
 
 CONFIG = Config(env="zdt1", population_size=8, generations=5, archive_size=8, progress=False, seed=3)
 

@@ -19,7 +19,7 @@ from mppn_jax import cli
 import importlib
 
 evolve_mod = importlib.import_module("mppn_jax.evolve")  # the module (mppn_jax.evolve is also the function)
-from mppn_jax.runner.compile import CompileCache
+from mppn_jax import CompileCache
 from mppn_jax.runner.config import Config, ConfigError
 
 BASE = ["run", "--env", "zdt1", "--population-size", "8", "--no-progress"]

@@ -21,7 +21,7 @@ import pytest
 
 from mppn_jax import Config, ConfigError, evolve, zdt1
 from mppn_jax.runner import runlog
-from mppn_jax.runner.compile import CompileCache
+from mppn_jax import CompileCache
 
 BASE = dict(env="zdt1", population_size=8, archive_size=16, progress=False, seed=5)
 G = 9

@@ -25,6 +25,9 @@ from mppn_jax.runner.knobs import Knobs, StaticConfig, resolve
 from mppn_jax.runner.runfiles import check_out_dir, check_resume
 
 
+__all__ = ["CompileCache", "Run", "compiler_options", "prepare"]  # what benchmarks and tests build on
+
+
 @dataclasses.dataclass(frozen=True)
 class Run:
     """Everything a run's loop needs, resolved once (``prepare``).
