@@ -399,7 +399,6 @@ def measure_rollouts(spec):
 def measure_gathers(spec):
     """(In a two-device child.) The all-gathers of the generation step at N split over two devices."""
     import jax
-    import numpy as np
 
     from mppn_jax import Config, prepare
 

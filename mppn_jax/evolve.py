@@ -35,7 +35,7 @@ from mppn_jax import algorithms
 from mppn_jax.runner import distributed
 from mppn_jax.runner import checkpoint as ckpt
 from mppn_jax.core.problems import Problem
-from mppn_jax.runner.compile import CHUNK, DEFAULT_CACHE, CompileCache, replicated_sharding, uses_devices
+from mppn_jax.runner.compile import CHUNK, DEFAULT_CACHE, CompileCache, uses_devices
 from mppn_jax.runner.config import Config
 from mppn_jax.runner.prepare import Run, prepare
 from mppn_jax.runner.result import Result, build_result

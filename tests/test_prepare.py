@@ -4,7 +4,6 @@ bit for bit, and every check happens before anything compiles."""
 from __future__ import annotations
 
 import chex
-import jax
 import numpy as np
 import pytest
 

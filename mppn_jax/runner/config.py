@@ -17,8 +17,8 @@ import numpy as np
 from mppn_jax import algorithms
 from mppn_jax import variation as variation_lib
 from mppn_jax.errors import ConfigError
-from mppn_jax.runner.config_parts import (REFERENCES, RELAXATIONS, NegotiationSpec, PerParty, PolicySpec, PPOSpec,
-                                          Reference, RunSpec, VariationSpec, as_tuple, fail)
+from mppn_jax.runner.config_parts import NegotiationSpec, PolicySpec, PPOSpec, RunSpec, VariationSpec, fail
+from mppn_jax.runner.config_parts import REFERENCES, RELAXATIONS  # noqa: F401 (the CLI's choices)
 
 
 # Fields whose default depends on the env family (``None`` in ``Config``): an env's
@@ -28,9 +28,6 @@ PAPER_SETTINGS: Dict[str, Any] = {"policy": "mlp", "obs_norm": False, "variation
 FAMILY_DEFAULTS: Dict[str, Any] = {**PAPER_SETTINGS, "sigma": 0.02}
 # What a run written before ``Config.relaxation`` existed (SPEC revision 2) relaxed by.
 LEGACY_RELAXATION = "ratchet"
-
-
-_fail = fail  # the one-line error of a bad field (knobs.py raises it too)
 
 
 PARTS = (("run_spec", RunSpec), ("policy_spec", PolicySpec), ("variation_spec", VariationSpec),
@@ -55,105 +52,15 @@ FIELDS: Tuple[str, ...] = (
 class Config:
     """Everything that defines an MPPN-MORL run. Defaults follow docs/method.md §3 and §5.
 
-    A ``Config`` is five frozen parts (``config_parts``): ``run_spec``, ``policy_spec``,
-    ``variation_spec``, ``negotiation_spec`` and ``ppo_spec``, each validating its own fields.
-    It is built and read by the flat field names below, as results.json, checkpoints and the
-    CLI name them: ``Config(env="mp_ftn", F=0.3)``, ``config.F``, ``config.replace(F=0.4)``;
-    ``Config(variation_spec=VariationSpec(...))`` sets a whole part.
-
-    Attributes:
-        env: env name (``envs.registered_names()``) or a test problem (``zdt1``, ``dtlz2``).
-        env_options: options passed to ``envs.make`` (e.g. ``{"depth": 5}``).
-        algorithm: a registered name (``algorithms.names()``: ``mppn``, the paper's; ``mpnds``,
-            its ablation; the baselines of docs/method.md §8) or an ``algorithms.Algorithm``
-            value of the user's own (results and checkpoints record its name).
-        population_size: N (>= 4: DE/rand/1 needs three donors besides the target).
-        generations: number of generations G (>= 1).
-        horizon: control steps T per episode; ``None`` = the env's default.
-        episodes_per_member: reset draws averaged per member.
-        seed: run seed; same config + seed gives identical results.
-        hidden_sizes: MLP hidden widths.
-        activation: MLP activation.
-        init_scale: multiplier on the policy initialiser's draws.
-        policy: ``"mlp"`` (``hidden_sizes``, ``activation``) or ``"linear"``; ``None`` = the env
-            family's recommendation (README, "Defaults per env family").
-        obs_norm: observation normalisation (docs/method.md §5): running mean and variance of the policies'
-            inputs, merged once per generation; ``None`` = the env family's recommendation.
-        variation: ``"de"`` (DE/rand/1/bin, the paper's), ``"sbx"`` (SBX + polynomial
-            mutation, pymoo's NSGA-II operators), ``"gaussian"`` (θ + σ·N(0, I)), another
-            registered name (``variation.names()``) or a ``variation.Variation`` value of the
-            user's own (results and checkpoints record its name); ``None`` = the env family's
-            recommendation.
-        F: DE mutation factor, in (0, 2]; ``None`` = recommended (0.5 by default).
-        CR: DE crossover rate, in [0, 1]; ``None`` = recommended (0.9 by default).
-        sigma: step σ of ``variation="gaussian"``, > 0; ``None`` = recommended (0.02).
-        sbx_eta, sbx_prob: SBX distribution index (> 0) and per-mating probability ([0, 1]).
-        pm_eta, pm_prob: polynomial mutation's index (> 0) and per-gene probability ([0, 1];
-            ``None`` = min(0.5, 1/D), pymoo's default).
-        param_clip: optional |θ| bound applied to every offspring (policies only); with
-            ``variation="sbx"`` it is the box of pymoo's bounds convention (default 1.0).
-        epsilon_init: initial ε, one value or one per party, in [0, 1].
-        delta_epsilon: Δε, in (0, 1).
-        epsilon_min: floor ε_min, in [0, epsilon_init].
-        epsilon_max: ceiling ε_max, in [epsilon_init, inf).
-        tau: joint threshold τ; ``None`` = N / 2.
-        reference: per party ``"ideal"`` (the best of each objective over C, every generation),
-            ``"initial"`` (the initial population's ideal, fixed for the run: Alg. 2 line 8) or a
-            raw-units target vector of that party's objectives; a single string applies to all parties.
-        fill: how ``mppn`` (and ``mppn_moppo``) order the members inside each ε group
-            (docs/method.md §4; SPEC revision 3): ``"rank"`` (NSGA-II's non-domination rank over
-            all M normalised objectives, then crowding: Alg. 2 line 20's crowded comparison),
-            ``"level_sum"`` (``Σ_k L_k``, then crowding: revision 2's key, which earlier results
-            used) or ``"crowding"`` (crowding alone). Other algorithms ignore it.
-        relaxation: how a relaxed ε comes back (docs/method.md §3, D19): ``"expire"`` (the
-            ratchet, except that a relaxation no shrink has taken back is undone
-            ``relax_window`` generations after it was made), ``"ceiling"``
-            (a relaxation never raises ε above ε_init) or ``"ratchet"`` (revision 2: a relaxation
-            lasts until the joint set is large enough again; earlier results used it).
-        relax_window: W of ``relaxation="expire"``, an integer in [1, 64] (default 10).
-        metric_weights: MPHV/MPSP weights per party; ``None`` = 1 − epsilon_init.
-        constraint_thresholds: raw-units thresholds ``d_i`` for the safety objectives (those of
-            parties 2..K, in objective order), used by ``cnsga2`` (``f_i ≥ d_i``) and by
-            ``hard_constraints``; ``None`` = the midpoint ``(low + high) / 2`` of each one's
-            normalisation range (the per-env tables in ``envs/``).
-        hard_constraints: ``mppn`` only: the safety parties are hard constraints (docs/method.md §3,
-            App. E.2): their reference is fixed at the thresholds and their ε is 0.
-        jain_alpha: α of the adjusted Jain index (App. D.4).
-        duplicate_tol: two objective vectors within this of each other (normalised, per
-            objective) are duplicates (docs/method.md §4), for selection, the front, the archive and the
-            front's metrics alike; default ``sorting.DUPLICATE_TOL``.
-        archive_size: capacity of the MP-non-dominated archive.
-        checkpoint_every: write a checkpoint every k generations (0 = only at the end).
-        progress: show a progress bar.
-        tensorboard: also log each generation's metrics as TensorBoard scalars under
-            ``out_dir/tensorboard`` (``mppn_jax.runner.runlog``; needs ``out_dir``).
-        count_flops: count the generation step's FLOPs (XLA cost analysis) into
-            ``Result.flops``; it compiles the step once more on its own (cached per problem and
-            structure), and that compile time is reported as ``timing["flops_compile_s"]``.
-        moppo_members: S, offspring refined by PPO per generation (1..population_size). This
-            field and those below configure the MOPPO hybrid (``algorithm="mppn_moppo"``,
-            docs/method.md §10); other algorithms ignore them, and they are checked all the same.
-        moppo_subset: ``"consensus"`` (the offspring of the current consensus first, then of
-            the best-ranked parents) or ``"best"`` (the best-ranked parents' only).
-        moppo_party: ``"least_improved"`` (the party whose HV rose least last generation) or
-            ``"round_robin"``.
-        ppo_iterations: rollout + update rounds per generation (>= 1).
-        ppo_envs: episodes each refined member runs side by side per round (>= 1).
-        ppo_horizon: steps per round and episode; ``None`` = min(horizon, 128); at most the
-            run's horizon.
-        ppo_epochs: passes over a round's data (>= 1).
-        ppo_minibatches: minibatches per epoch, a divisor of ``ppo_envs × ppo_horizon``.
-        ppo_learning_rate: Adam's step size (> 0).
-        ppo_clip: c of the clipped surrogate, in (0, 1).
-        ppo_gamma: discount γ, in (0, 1).
-        ppo_lambda: GAE λ, in [0, 1].
-        ppo_max_grad_norm: global-norm gradient clip (> 0).
-        ppo_value_coef, ppo_entropy_coef: loss weights of the critic and the entropy (>= 0).
-        ppo_init_log_std: the Gaussian head's initial log σ (a number; continuous actions).
-
-    PPO's env steps, ``moppo_members × ppo_iterations × ppo_envs × ppo_horizon`` per
-    generation, count towards ``final["env_steps"]`` (``ppo_env_steps`` beside
-    ``de_env_steps``).
+    A ``Config`` is five frozen parts (``config_parts``), each validating and documenting its
+    own fields: ``run_spec`` (``RunSpec``: env, algorithm, sizes, seed, files), ``policy_spec``
+    (``PolicySpec``: network and observation normalisation), ``variation_spec``
+    (``VariationSpec``: the operator and F, CR, σ, SBX/PM), ``negotiation_spec``
+    (``NegotiationSpec``: ε, τ, reference, fill, relaxation, constraints, metric weights) and
+    ``ppo_spec`` (``PPOSpec``: the MOPPO hybrid). It is built and read by the parts' flat field
+    names, as results.json, checkpoints and the CLI name them: ``Config(env="mp_ftn", F=0.3)``,
+    ``config.F``, ``config.replace(F=0.4)``; ``Config(variation_spec=VariationSpec(...))``
+    sets a whole part.
     """
 
     run_spec: RunSpec
@@ -242,6 +149,3 @@ class Config:
     def is_resolved(self) -> bool:
         return all(getattr(self, k) is not None for k in FAMILY_DEFAULTS)
 
-
-
-_as_tuple = as_tuple

@@ -24,7 +24,8 @@ from mppn_jax.algorithms import Algorithm
 from mppn_jax.rl.moppo import MoppoStatic
 from mppn_jax.rl.ppo import PPOParams, PPOStatic
 from mppn_jax import variation as variation_lib
-from mppn_jax.runner.config import Config, _fail
+from mppn_jax.runner.config import Config
+from mppn_jax.runner.config_parts import fail
 from mppn_jax.variation import Variation
 
 
@@ -98,7 +99,7 @@ def resolve(config: Config, problem) -> Tuple[StaticConfig, Knobs, np.ndarray]:
     if not config.is_resolved:
         config = config.with_defaults(problem.recommended)
     if config.obs_norm and problem.evaluate_normalised is None:
-        _fail("obs_norm", config.obs_norm, f"false for {problem.name!r}, which has no observations to normalise")
+        fail("obs_norm", config.obs_norm, f"false for {problem.name!r}, which has no observations to normalise")
     m = problem.num_objectives
     low = np.asarray(problem.low, np.float32)
     high = np.asarray(problem.high, np.float32)
@@ -155,19 +156,19 @@ def _moppo_static(config: Config, problem, algorithm: Algorithm) -> Optional[Mop
     if not algorithm.policy_gradient:
         return None
     if problem.env is None or problem.policy is None:
-        _fail("algorithm", algorithm.name, f"one without policy gradients for {problem.name!r}, which has no env "
-              "for PPO to step (mppn_moppo needs an env problem)")
+        fail("algorithm", algorithm.name, f"one without policy gradients for {problem.name!r}, which has no env "
+             "for PPO to step (mppn_moppo needs an env problem)")
     if variation_lib.name_of(config.variation) != "de":
-        _fail("variation", variation_lib.name_of(config.variation), f"'de' with algorithm {algorithm.name!r} (its subset rule pairs "
-              "offspring i with DE target i)")
+        fail("variation", variation_lib.name_of(config.variation), f"'de' with algorithm {algorithm.name!r} (its subset rule pairs "
+             "offspring i with DE target i)")
     horizon = int(problem.horizon)
     ppo_horizon = min(horizon, DEFAULT_PPO_HORIZON) if config.ppo_horizon is None else config.ppo_horizon
     if ppo_horizon > horizon:
-        _fail("ppo_horizon", config.ppo_horizon, f"None or an integer in [1, {horizon}] (the run's horizon)")
+        fail("ppo_horizon", config.ppo_horizon, f"None or an integer in [1, {horizon}] (the run's horizon)")
     batch = config.ppo_envs * ppo_horizon
     if batch % config.ppo_minibatches:
-        _fail("ppo_minibatches", config.ppo_minibatches,
-              f"a divisor of ppo_envs x ppo_horizon = {config.ppo_envs} x {ppo_horizon} = {batch}")
+        fail("ppo_minibatches", config.ppo_minibatches,
+             f"a divisor of ppo_envs x ppo_horizon = {config.ppo_envs} x {ppo_horizon} = {batch}")
     ppo = PPOStatic(members=config.moppo_members, envs=config.ppo_envs, horizon=ppo_horizon,
                     iterations=config.ppo_iterations, epochs=config.ppo_epochs, minibatches=config.ppo_minibatches,
                     episode_horizon=horizon, value_hidden=tuple(config.hidden_sizes))
