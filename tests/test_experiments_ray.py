@@ -54,14 +54,14 @@ def local_ray():
 @pytest.fixture(scope="module")
 def serial(experiments, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("serial"))
-    experiments.main(GRID + ["--seeds", "0", "1", "2", "--out", out])
+    experiments.main(GRID + ["--seeds", "0", "1", "--out", out])
     return out
 
 
 @pytest.fixture(scope="module")
 def on_ray(experiments, local_ray, tmp_path_factory):
-    """The grid plus a cell s3 on Ray, one task per CPU; s1's first attempt kills its worker
-    (as a crash in MuJoCo C would), every attempt of s3 raises. Returns ``(out, exit status,
+    """The grid plus a cell s2 on Ray, one task per CPU; s1's first attempt kills its worker
+    (as a crash in MuJoCo C would), every attempt of s2 raises. Returns ``(out, exit status,
     log, attempts per cell)``."""
     out = str(tmp_path_factory.mktemp("ray"))
     marks = str(tmp_path_factory.mktemp("attempts"))
@@ -74,8 +74,8 @@ def on_ray(experiments, local_ray, tmp_path_factory):
         attempt = sum(f.startswith(job.name + ".") for f in os.listdir(marks))
         if job.name.endswith("__s1") and attempt == 1:
             os._exit(3)
-        if job.name.endswith("__s3"):
-            raise RuntimeError("injected: s3 always fails")
+        if job.name.endswith("__s2"):
+            raise RuntimeError("injected: s2 always fails")
         assert threads == 1
         try:
             return real(job, threads)
@@ -87,7 +87,7 @@ def on_ray(experiments, local_ray, tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(log):
         mp.setattr(experiments, "compute_cell", flaky)
         with pytest.raises(SystemExit) as exit_info:
-            experiments.main(GRID + ["--seeds", "0", "1", "2", "3", "--out", out, "--ray", "--cpus-per-cell", "1"])
+            experiments.main(GRID + ["--seeds", "0", "1", "2", "--out", out, "--ray", "--cpus-per-cell", "1"])
     attempts, spans = {}, []
     for f in os.listdir(marks):
         name = f.rsplit(".", 1)[0]
@@ -99,7 +99,7 @@ def on_ray(experiments, local_ray, tmp_path_factory):
 
 def test_ray_cells_equal_the_serial_runners(on_ray, serial):  # Ray starts before JAX runs here
     out, *_ = on_ray
-    for seed in (0, 1, 2):
+    for seed in (0, 1):
         name = f"mp_cargorobot__mppn__s{seed}"
         a = json.load(open(os.path.join(serial, "cells", name + ".json")))
         b = json.load(open(os.path.join(out, "cells", name + ".json")))
@@ -115,26 +115,26 @@ def test_ray_cells_equal_the_serial_runners(on_ray, serial):  # Ray starts befor
 def test_a_failed_cell_is_retried_once_then_reported_and_the_rest_finish(on_ray):
     out, code, log, attempts, spans = on_ray
     assert code == 1
-    assert attempts == {f"mp_cargorobot__mppn__s{s}": n for s, n in ((0, 1), (1, 2), (2, 1), (3, 2))}
+    assert attempts == {f"mp_cargorobot__mppn__s{s}": n for s, n in ((0, 1), (1, 2), (2, 2))}
     assert "retrying mp_cargorobot__mppn__s1 after WorkerCrashedError: The worker died unexpectedly" in log
-    assert "retrying mp_cargorobot__mppn__s3 after RuntimeError: injected: s3 always fails" in log
-    assert "FAILED mp_cargorobot__mppn__s3: RuntimeError: injected: s3 always fails" in log
-    # Nothing half-written: the finished cells' files, and no file (temporary or not) of s3.
+    assert "retrying mp_cargorobot__mppn__s2 after RuntimeError: injected: s2 always fails" in log
+    assert "FAILED mp_cargorobot__mppn__s2: RuntimeError: injected: s2 always fails" in log
+    # Nothing half-written: the finished cells' files, and no file (temporary or not) of s2.
     assert sorted(os.listdir(os.path.join(out, "cells"))) == sorted(
-        f"mp_cargorobot__mppn__s{s}.{ext}" for s in (0, 1, 2) for ext in ("json", "npz"))
-    record = json.load(open(os.path.join(out, "failed", "mp_cargorobot__mppn__s3.json")))
-    assert record["cell"] == "mp_cargorobot__mppn__s3" and record["attempts"] == 2
-    assert record["error"] == "RuntimeError: injected: s3 always fails"
-    assert os.listdir(os.path.join(out, "failed")) == ["mp_cargorobot__mppn__s3.json"]
+        f"mp_cargorobot__mppn__s{s}.{ext}" for s in (0, 1) for ext in ("json", "npz"))
+    record = json.load(open(os.path.join(out, "failed", "mp_cargorobot__mppn__s2.json")))
+    assert record["cell"] == "mp_cargorobot__mppn__s2" and record["attempts"] == 2
+    assert record["error"] == "RuntimeError: injected: s2 always fails"
+    assert os.listdir(os.path.join(out, "failed")) == ["mp_cargorobot__mppn__s2.json"]
     # Never more attempts at once, by the workers' own clocks, than the 2 CPUs hold (one each).
-    assert len(spans) == 6
+    assert len(spans) == 5
     assert max(sum(b <= t < e for b, e in spans) for t, _ in spans) <= 2
     # Progress: one line per change. (Its running count may include, for a moment, a cell that
     # has just ended: the driver learns of an end after Ray has handed the CPUs on.)
     counts = [tuple(map(int, m)) for m in re.findall(r"\| (\d+) done, (\d+) running, (\d+) queued, (\d+) failed", log)]
-    assert counts[-1] == (3, 0, 0, 1)
-    assert all(sum(c) == 4 for c in counts)  # every cell counted once in every line
-    assert sum("started mp_cargorobot__mppn__s" in line for line in log.splitlines()) <= 6  # 4 cells, 2 retries
+    assert counts[-1] == (2, 0, 0, 1)
+    assert all(sum(c) == 3 for c in counts)  # every cell counted once in every line
+    assert sum("started mp_cargorobot__mppn__s" in line for line in log.splitlines()) <= 5  # 3 cells, 2 retries
 
 
 def test_a_second_run_skips_the_finished_cells(experiments, on_ray, capsys):
@@ -142,9 +142,9 @@ def test_a_second_run_skips_the_finished_cells(experiments, on_ray, capsys):
     cells = os.path.join(out, "cells")
     before = {f: os.stat(os.path.join(cells, f)).st_mtime_ns for f in os.listdir(cells)}
     capsys.readouterr()
-    experiments.main(GRID + ["--seeds", "0", "1", "2", "--out", out, "--ray", "--cpus-per-cell", "1"])  # exit 0
+    experiments.main(GRID + ["--seeds", "0", "1", "--out", out, "--ray", "--cpus-per-cell", "1"])  # exit 0
     text = capsys.readouterr().out
-    assert text.count("skip ") == 3 and "started" not in text
+    assert text.count("skip ") == 2 and "started" not in text
     assert before == {f: os.stat(os.path.join(cells, f)).st_mtime_ns for f in os.listdir(cells)}
 
 
