@@ -1,0 +1,309 @@
+"""The paper's Table 1 with real MORL peers at equal env steps, scored by one evaluator (issue 31).
+
+Three stages, each resumable per cell (a finished cell's JSON is skipped), all writing into OUT:
+
+    # mppn, nsga2 and cnsga2 at the peers' budget (benchmarks/experiments.py, preset "peers": N = 16,
+    # G = 1, T = 1000, obs_norm: 48 000 env steps), OUT/cells/<env>__<algorithm>__s<seed>.json + .npz
+    python benchmarks/peers/run.py engines --envs mp_halfcheetah mp_hopper --seeds 0 1 2 --out OUT
+    # a morl-baselines peer (the [peers] extra) for the same env steps, its final policies as a
+    # peer policy set (OUT/cells/<env>__<peer>__s<seed>.npz) and its re-evaluation (.json)
+    python benchmarks/peers/run.py train --peer capql --envs mp_halfcheetah mp_hopper --seeds 0 1 2 --out OUT
+    # every method's final set re-evaluated with the same key, 5 episodes of T = 1000, scored the
+    # same way, the consensus at the mppn cell's final ε; OUT/table.json, OUT/table.md
+    python benchmarks/peers/run.py table --out OUT [--into-docs docs/results.md]
+
+A peer's JSON record has the fields of an ``experiments.py`` cell that apply to it (env,
+algorithm, seed, config, objective names, partition, table, scores, fitness, valid, front
+objectives, env steps, wall time, versions); ``score.py`` says how a set is evaluated and scored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, ROOT)
+
+import mppn_jax  # noqa: E402,F401  (JAX's CPU devices before any array)
+from benchmarks import experiments  # noqa: E402
+from benchmarks.peers import policy_set, score  # noqa: E402
+from mppn_jax.runner.checkpoint import atomic_write_bytes, atomic_write_json  # noqa: E402
+from mppn_jax.runner.runfiles import versions  # noqa: E402
+
+ENGINES = ("mppn", "nsga2", "cnsga2")
+HORIZON = 1000
+POPULATION = 16
+GENERATIONS = 1
+# Every env step the engine takes: the initial population twice (the observation statistics,
+# then its evaluation: the MP-MuJoCo envs' recommended obs_norm), then one per generation.
+STEPS = (GENERATIONS + 2) * POPULATION * HORIZON  # 48 000
+experiments.PRESETS["peers"] = {"population_size": POPULATION, "generations": GENERATIONS, "horizon": HORIZON}
+DEFAULT_ENVS = ("mp_halfcheetah", "mp_hopper")
+
+
+def cell_base(out: str, env_name: str, method: str, seed: int) -> str:
+    return os.path.join(out, "cells", experiments.cell_name(env_name, method, seed))
+
+
+def problem_of(env_name: str):
+    """``(env, options, partition, low, high, objective names, party names)`` of a grid env name."""
+    import envs
+
+    env, options = experiments.env_config(env_name, "mujoco")
+    e = envs.make(env, **options)
+    return (env, options, tuple(tuple(p) for p in e.partition), np.asarray(e.low, float), np.asarray(e.high, float),
+            list(e.objective_names), list(e.party_names))
+
+
+def mppn_epsilon(out: str, env_name: str, seed: int):
+    """The final ε of the ``mppn`` cell of ``env_name`` and ``seed`` in OUT, or ``None``."""
+    path = cell_base(out, env_name, "mppn", seed) + ".json"
+    if not os.path.exists(path):
+        return None
+    with open(path) as fh:
+        return json.load(fh)["epsilon"]
+
+
+def cmd_engines(args) -> int:
+    argv = ["run", "--preset", "peers", "--envs", *args.envs, "--algorithms", *args.algorithms,
+            "--seeds", *map(str, args.seeds), "--backend", "mujoco", "--out", args.out]
+    return experiments.main(argv)
+
+
+def peer_record(env_name, peer, seed, trained, fitness, weights_cfg) -> dict:
+    env, options, partition, low, high, names, parties = problem_of(env_name)
+    return {
+        "env": env_name, "algorithm": peer, "seed": seed, "setting": "recommended", "preset": "peers",
+        "config": {"peer": peer, "env": env, "env_options": options, "horizon": HORIZON, "seed": seed,
+                   "train_env_steps": trained["env_steps"], **weights_cfg,
+                   **{k: v for k, v in trained["meta"].items() if k in ("trained_objectives", "pgmorl")}},
+        "objective_names": names, "party_names": parties, "partition": [list(p) for p in partition],
+        "low": low.tolist(), "high": high.tolist(),
+        "fitness": np.asarray(fitness, float).tolist(), "valid": np.all(np.isfinite(fitness), axis=1).tolist(),
+        "env_steps": trained["env_steps"], "train_s": trained["train_s"], "versions": versions(),
+    }
+
+
+def scored(record: dict, epsilon) -> dict:
+    """``record`` with the scores of its ``fitness`` (the policies re-evaluated) at ``epsilon``."""
+    s = score.score(np.asarray(record["fitness"], float), record["partition"], record["low"], record["high"],
+                    epsilon, 0.5)
+    front = np.asarray(record["fitness"], float)[s["front_indices"]]
+    return {**record, **{k: s[k] for k in ("mphv", "mpsp", "hv", "jain", "front_size", "consensus_size",
+                                           "consensus_mphv", "consensus_indices")},
+            "epsilon": None if epsilon is None else list(map(float, epsilon)), "front_objectives": front.tolist()}
+
+
+def cmd_train(args) -> int:
+    from benchmarks.peers import morl
+
+    os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
+    for env_name in args.envs:
+        env, options, partition, *_ = problem_of(env_name)
+        for seed in args.seeds:
+            base = cell_base(args.out, env_name, args.peer, seed)
+            if os.path.exists(base + ".json"):
+                print(f"skip {base}.json (done)", flush=True)
+                continue
+            t0 = time.perf_counter()
+            trained = morl.train(args.peer, env, options, HORIZON, args.steps, seed, partition,
+                                 num_weights=args.num_weights)
+            policy_set.save(base + ".npz", trained["meta"], trained["params"], trained["weights"])
+            fitness = policy_set.evaluate(trained["meta"], trained["params"], score.evaluation_key(seed), score.EPISODES)
+            record = peer_record(env_name, args.peer, seed, trained, fitness,
+                                 {"num_weights": args.num_weights} if args.peer == "capql" else {})
+            record = scored(record, mppn_epsilon(args.out, env_name, seed))
+            record["wall_s"] = time.perf_counter() - t0
+            atomic_write_json(base + ".json", record)
+            print(json.dumps({k: record[k] for k in ("env", "algorithm", "seed", "mphv", "mpsp", "front_size",
+                                                     "consensus_size", "env_steps", "wall_s")}), flush=True)
+    return 0
+
+
+def rescored_engine(out: str, env_name: str, method: str, seed: int, epsilon) -> dict:
+    """An engine cell's front re-evaluated with the peers' key and episodes, then scored."""
+    base = cell_base(out, env_name, method, seed)
+    with open(base + ".json") as fh:
+        cell = json.load(fh)
+    with np.load(base + ".npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    fitness = score.evaluate_front(cell, arrays, score.evaluation_key(seed))
+    rec = {k: cell[k] for k in ("env", "algorithm", "seed", "partition", "low", "high", "env_steps", "wall_s")}
+    rec["fitness"] = fitness.tolist()
+    rec["in_run"] = {k: cell[k] for k in ("mphv", "mpsp", "front_size", "consensus_size", "consensus_mphv")}
+    return scored(rec, epsilon)
+
+
+def cmd_table(args) -> int:
+    from scipy import stats
+
+    rows = {}
+    names = sorted(f[:-5] for f in os.listdir(os.path.join(args.out, "cells")) if f.endswith(".json"))
+    for name in names:
+        env_name, method, s = name.split("__")
+        seed = int(s[1:])
+        eps = mppn_epsilon(args.out, env_name, seed)
+        if method in ENGINES:
+            rec = rescored_engine(args.out, env_name, method, seed, eps)
+        else:
+            with open(os.path.join(args.out, "cells", name + ".json")) as fh:
+                rec = scored(json.load(fh), eps)
+        rows.setdefault(env_name, {}).setdefault(method, []).append(
+            {k: rec[k] for k in ("seed", "mphv", "mpsp", "jain", "front_size", "consensus_size", "consensus_mphv",
+                                 "env_steps", "wall_s", "epsilon")} | ({"in_run": rec["in_run"]} if "in_run" in rec else {}))
+    methods = [m for m in ("pgmorl", "capql", "nsga2", "cnsga2", "mppn") if any(m in r for r in rows.values())]
+    md = [f"| env | metric | {' | '.join(METHOD_NAMES.get(m, m) for m in methods)} |",
+          "|---|---|" + "---|" * len(methods)]
+    metrics = (("MPHV", "mphv", 1.0, 3), ("MPSP (10⁻²)", "mpsp", 100.0, 3), ("Jain", "jain", 1.0, 3),
+               ("front size", "front_size", 1.0, 3), ("consensus size", "consensus_size", 1.0, 3),
+               ("consensus MPHV", "consensus_mphv", 1.0, 3), ("env steps (k)", "env_steps", 1e-3, 3),
+               ("wall s / cell", "wall_s", 1.0, 3))
+    tests = []
+    for env_name in sorted(rows):
+        for label, key, k, d in metrics:
+            cols = []
+            for m in methods:
+                v = [r[key] * k for r in rows[env_name].get(m, []) if r[key] is not None]
+                cols.append(experiments._ms(v, d) + (f" (n={len(v)})" if 0 < len(v) < 3 else ""))
+            md.append(f"| {env_name} | {label} | " + " | ".join(cols) + " |")
+        by_seed = {m: {r["seed"]: r["mphv"] for r in rows[env_name].get(m, [])} for m in methods}
+        for m in methods:
+            if m == "mppn":
+                continue
+            seeds = sorted(set(by_seed["mppn"]) & set(by_seed[m])) if "mppn" in by_seed else []
+            if len(seeds) >= 3:
+                a, b = [by_seed["mppn"][s] for s in seeds], [by_seed[m][s] for s in seeds]
+                wins = sum(x > y for x, y in zip(a, b))
+                p = stats.wilcoxon(a, b).pvalue if any(x != y for x, y in zip(a, b)) else 1.0
+                tests.append({"env": env_name, "versus": m, "seeds": seeds, "mppn_wins": wins, "p": float(p)})
+    text = "\n".join(md) + "\n"
+    if tests:
+        text += ("\nWilcoxon signed-rank, `mppn` MPHV against each method, paired by seed (with 3 seeds the "
+                 "smallest two-sided p is 0.25):\n\n| env | versus | seeds | mppn wins | p |\n|---|---|---|---|---|\n")
+        text += "".join(f"| {t['env']} | {METHOD_NAMES.get(t['versus'], t['versus'])} | {len(t['seeds'])} | "
+                        f"{t['mppn_wins']} | {t['p']:.3g} |\n" for t in tests)
+    atomic_write_json(os.path.join(args.out, "table.json"), {"rows": rows, "wilcoxon": tests, "versions": versions(),
+                                                              "episodes": score.EPISODES, "horizon": HORIZON})
+    atomic_write_bytes(os.path.join(args.out, "table.md"), lambda fh: fh.write(text.encode()))
+    print(text)
+    if args.into_docs:
+        _into_docs(args.into_docs, text)
+    return 0
+
+
+def torch_actor(meta, row):
+    """The peer row as a PyTorch module (float32 ``nn.Linear`` layers, the library's own ops)."""
+    import torch
+
+    parts = dict(zip([n for n, _ in policy_set.layout(meta)],
+                     np.split(row, np.cumsum([int(np.prod(s)) for _, s in policy_set.layout(meta)])[:-1])))
+    sizes, act = meta["layers"], {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}[meta["activation"]]
+    mods = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        lin = torch.nn.Linear(a, b)
+        with torch.no_grad():
+            lin.weight.copy_(torch.as_tensor(parts[f"w{i}"].reshape(a, b).T))
+            lin.bias.copy_(torch.as_tensor(parts[f"b{i}"]))
+        mods += [lin] + ([act()] if i < len(sizes) - 2 else [])
+    net = torch.nn.Sequential(*mods)
+    norm = meta.get("obs_norm")
+
+    def act_fn(obs):
+        x = torch.as_tensor(obs, dtype=torch.float32)
+        if norm:
+            x = torch.clamp((x - torch.as_tensor(parts["obs_mean"])) / torch.sqrt(torch.as_tensor(parts["obs_var"])
+                            + norm["epsilon"]), -norm["clip"], norm["clip"])
+        with torch.no_grad():
+            y = net(x)
+        return (torch.tanh(y) if meta["output"] == "tanh" else torch.clamp(y, -1, 1)).numpy()
+
+    return act_fn
+
+
+def cmd_agree(args) -> int:
+    """One peer policy evaluated twice: by ``policy_set.evaluate`` (the engine's rollout, the
+    table's numbers) and by PyTorch stepping ``envs.gym`` on the same reset draws."""
+    import jax
+
+    import envs.gym
+
+    base = os.path.join(args.out, "cells", args.cell)
+    meta, params, _ = policy_set.load(base + ".npz")
+    seed = meta["seed"]
+    key = score.evaluation_key(seed)
+    row = params[args.policy]
+    engine = policy_set.evaluate(meta, row[None], key, score.EPISODES)[0]
+    act = torch_actor(meta, row)
+    env = envs.gym.make(meta["env"], horizon=meta["horizon"], **meta["env_options"])
+    per_episode = []
+    for reset_key in jax.random.split(key, score.EPISODES):
+        obs, _ = env.reset(options={"reset_key": reset_key})
+        total, n = 0.0, 0
+        while True:
+            obs, reward, terminated, truncated, _ = env.step(act(obs).astype(np.float32))
+            total, n = total + np.asarray(reward, np.float64), n + 1
+            if terminated or truncated:
+                break
+        per_episode.append(total / n)
+    gym = np.mean(per_episode, axis=0)
+    doc = {"cell": args.cell, "policy": args.policy, "episodes": score.EPISODES, "horizon": meta["horizon"],
+           "objective_names": list(envs.gym.make(meta["env"], horizon=1, **meta["env_options"]).objective_names),
+           "engine": engine.tolist(), "torch_gym": gym.tolist(), "abs_diff": np.abs(gym - engine).tolist(),
+           "rel_diff": (np.abs(gym - engine) / np.maximum(np.abs(engine), 1e-9)).tolist(), "versions": versions()}
+    print(json.dumps(doc))
+    if args.json:
+        atomic_write_json(args.json, doc)
+    return 0
+
+
+METHOD_NAMES = {"pgmorl": "PGMORL (efficiency objectives)", "capql": "CAPQL", "nsga2": "`nsga2`", "cnsga2": "`cnsga2`",
+                "mppn": "`mppn`"}
+BEGIN, END = "<!-- peers-table -->", "<!-- /peers-table -->"
+
+
+def _into_docs(doc: str, text: str) -> None:
+    with open(doc) as fh:
+        page = fh.read()
+    if BEGIN not in page or END not in page:
+        raise SystemExit(f"--into-docs {doc}: no {BEGIN} … {END} markers")
+    head, rest = page.split(BEGIN, 1)
+    page = head + BEGIN + "\n" + text + END + rest.split(END, 1)[1]
+    atomic_write_bytes(doc, lambda fh: fh.write(page.encode()))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    e = sub.add_parser("engines", help="mppn, nsga2 and cnsga2 at the peers' budget")
+    e.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS))
+    e.add_argument("--algorithms", nargs="+", default=list(ENGINES))
+    e.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    e.add_argument("--out", required=True)
+    t = sub.add_parser("train", help="a morl-baselines peer (the [peers] extra)")
+    t.add_argument("--peer", required=True, choices=("capql", "pgmorl"))
+    t.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS))
+    t.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    t.add_argument("--steps", type=int, default=STEPS, help=f"training env steps (default {STEPS}, the engines')")
+    t.add_argument("--num-weights", type=int, default=POPULATION,
+                   help="CAPQL: weights of the simplex grid its final set is read at")
+    t.add_argument("--out", required=True)
+    r = sub.add_parser("table", help="re-evaluate and score every cell in OUT")
+    r.add_argument("--out", required=True)
+    r.add_argument("--into-docs", metavar="DOC")
+    g = sub.add_parser("agree", help="one peer policy: the engine's evaluation against PyTorch through envs.gym")
+    g.add_argument("--out", required=True)
+    g.add_argument("--cell", required=True, help="e.g. mp_halfcheetah__capql__s0")
+    g.add_argument("--policy", type=int, default=0)
+    g.add_argument("--json", metavar="PATH", help="also write the result here")
+    args = p.parse_args(argv)
+    return {"engines": cmd_engines, "train": cmd_train, "table": cmd_table, "agree": cmd_agree}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
