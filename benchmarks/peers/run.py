@@ -133,7 +133,17 @@ def rescored_engine(out: str, env_name: str, method: str, seed: int, epsilon) ->
         cell = json.load(fh)
     with np.load(base + ".npz") as z:
         arrays = {k: z[k] for k in z.files}
-    fitness = score.evaluate_front(cell, arrays, score.evaluation_key(seed))
+    # The re-evaluation is kept beside the cells (OUT/reeval): a later `table` reuses it while
+    # the cell is unchanged.
+    cache = os.path.join(out, "reeval", os.path.basename(base) + ".json")
+    if os.path.exists(cache) and os.path.getmtime(cache) >= os.path.getmtime(base + ".npz"):
+        with open(cache) as fh:
+            fitness = np.asarray(json.load(fh)["fitness"], float)
+    else:
+        fitness = score.evaluate_front(cell, arrays, score.evaluation_key(seed))
+        os.makedirs(os.path.dirname(cache), exist_ok=True)
+        atomic_write_json(cache, {"fitness": fitness.tolist(), "episodes": score.EPISODES,
+                                  "key": f"fold_in(PRNGKey({seed}), 31031)"})
     rec = {k: cell[k] for k in ("env", "algorithm", "seed", "partition", "low", "high", "env_steps", "wall_s")}
     rec["fitness"] = fitness.tolist()
     rec["in_run"] = {k: cell[k] for k in ("mphv", "mpsp", "front_size", "consensus_size", "consensus_mphv")}
@@ -183,6 +193,10 @@ def cmd_table(args) -> int:
                 p = stats.wilcoxon(a, b).pvalue if any(x != y for x, y in zip(a, b)) else 1.0
                 tests.append({"env": env_name, "versus": m, "seeds": seeds, "mppn_wins": wins, "p": float(p)})
     text = "\n".join(md) + "\n"
+    eps = {e: sorted({tuple(round(x, 4) for x in r["epsilon"]) for r in rows[e].get("mppn", []) if r["epsilon"]})
+           for e in sorted(rows)}
+    text += ("\nThe consensus is taken at the final ε of the `mppn` cell of the same env and seed: " +
+             "; ".join(f"{e} {' / '.join(str(v) for v in vs)}" for e, vs in eps.items()) + ".\n")
     if tests:
         text += ("\nWilcoxon signed-rank, `mppn` MPHV against each method, paired by seed (with 3 seeds the "
                  "smallest two-sided p is 0.25):\n\n| env | versus | seeds | mppn wins | p |\n|---|---|---|---|---|\n")
