@@ -49,6 +49,16 @@ def layout(meta: Dict[str, Any]) -> List[tuple]:
     return parts
 
 
+def unpack(meta: Dict[str, Any], row) -> Dict[str, Any]:
+    """Named arrays of one row (numpy or JAX): the inverse of ``pack``."""
+    out, i = {}, 0
+    for name, shape in layout(meta):
+        size = int(np.prod(shape))
+        out[name] = row[i:i + size].reshape(shape)
+        i += size
+    return out
+
+
 def num_params(meta: Dict[str, Any]) -> int:
     return int(sum(np.prod(s) for _, s in layout(meta)))
 
@@ -94,18 +104,12 @@ def fold_weight(w_first: np.ndarray, b_first: np.ndarray, weight: Sequence[float
 def make_peer_policy(meta: Dict[str, Any]) -> Policy:
     """The flat-parameter ``Policy`` of a peer set's rows (continuous actions in [-1, 1])."""
     check_meta(meta)
-    parts = layout(meta)
     act = ACTIVATIONS[meta["activation"]]
     norm = meta.get("obs_norm")
     n_layers = len(meta["layers"]) - 1
 
     def prepare(theta):
-        out, i = {}, 0
-        for name, shape in parts:
-            size = int(np.prod(shape))
-            out[name] = theta[i:i + size].reshape(shape)
-            i += size
-        return out
+        return unpack(meta, theta)
 
     def apply_raw(p, obs):
         x = obs

@@ -215,14 +215,13 @@ def torch_actor(meta, row):
     """The peer row as a PyTorch module (float32 ``nn.Linear`` layers, the library's own ops)."""
     import torch
 
-    parts = dict(zip([n for n, _ in policy_set.layout(meta)],
-                     np.split(row, np.cumsum([int(np.prod(s)) for _, s in policy_set.layout(meta)])[:-1])))
+    parts = policy_set.unpack(meta, row)
     sizes, act = meta["layers"], {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}[meta["activation"]]
     mods = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
         lin = torch.nn.Linear(a, b)
         with torch.no_grad():
-            lin.weight.copy_(torch.as_tensor(parts[f"w{i}"].reshape(a, b).T))
+            lin.weight.copy_(torch.as_tensor(parts[f"w{i}"].T))
             lin.bias.copy_(torch.as_tensor(parts[f"b{i}"]))
         mods += [lin] + ([act()] if i < len(sizes) - 2 else [])
     net = torch.nn.Sequential(*mods)
@@ -267,7 +266,7 @@ def cmd_agree(args) -> int:
         per_episode.append(total / n)
     gym = np.mean(per_episode, axis=0)
     doc = {"cell": args.cell, "policy": args.policy, "episodes": score.EPISODES, "horizon": meta["horizon"],
-           "objective_names": list(envs.gym.make(meta["env"], horizon=1, **meta["env_options"]).objective_names),
+           "objective_names": list(env.objective_names),
            "engine": engine.tolist(), "torch_gym": gym.tolist(), "abs_diff": np.abs(gym - engine).tolist(),
            "rel_diff": (np.abs(gym - engine) / np.maximum(np.abs(engine), 1e-9)).tolist(), "versions": versions()}
     print(json.dumps(doc))
