@@ -1,8 +1,10 @@
 """MP-HalfCheetah objective terms on hand-made states, against MuJoCo C / hand arithmetic.
 
-Every case runs in one compiled MJX probe (``tests/mjx_probe.py``): reset, edit ``qpos`` /
-``qvel``, ``mjx.forward``, one ``env.step``. The torso's motion over that step is measured
-independently in MuJoCo C from the same edited state.
+Every case runs in one compiled probe (``tests/mjx_probe.py``) on ``backend="mujoco"``: reset,
+edit ``qpos`` / ``qvel``, refresh the kinematics, one ``env.step``. The terms are the same
+function of the physics on both backends (that MJX's equal MuJoCo C's is tests/test_mujoco_envs.py).
+The torso's motion over that step is measured independently in MuJoCo C from the same edited
+state, by a plain ``MjData`` loop.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from tests.mjx_probe import run_cases
 
 @pytest.fixture(scope="module")
 def cheetah():
-    env = envs.make("mp_halfcheetah", backend="mjx")
+    env = envs.make("mp_halfcheetah", backend="mujoco")
     z = np.zeros(env.action_size)
     cases = {
         "fwd": ({}, {0: 3.0}, z),  # rootx slide joint at ±3 m/s

@@ -1,8 +1,10 @@
 """Sign and meaning of every objective term of MP-Hopper, MP-Walker and MP-Swimmer.
 
-Hand-made states: ``env.reset(key)``, then ``qpos``/``qvel`` edited on ``state.data`` (and
-``mjx.forward`` to refresh the kinematics), then one ``env.step``. Every case of an env runs in
-one compiled probe (one compile per env, ``tests/mjx_probe.py``). Expected values are computed independently:
+Hand-made states: ``env.reset(key)``, then ``qpos``/``qvel`` edited (MuJoCo C's ``mj_forward``
+refreshes the kinematics), then one ``env.step``. Every case of an env runs in one compiled probe
+(``tests/mjx_probe.py``) on ``backend="mujoco"``: the terms are the same function of the physics
+on both backends, and tests/test_mujoco_envs.py holds MJX's to MuJoCo C's, so no MJX compile is
+spent here. Expected values are computed independently:
 speeds from the change of ``qpos`` (the root slide joints) over ``dt``, the energy by hand from
 the actuator ctrl ranges, the head height from MuJoCo C kinematics of the torso capsule.
 """
@@ -68,7 +70,7 @@ def check_metrics(env, res):
 
 @pytest.fixture(scope="module")
 def hopper():
-    env = envs.make("mp_hopper", backend="mjx")
+    env = envs.make("mp_hopper", backend="mujoco")
     z = np.zeros(env.action_size)
     cases = {
         "still": ({}, {}, z),
@@ -143,7 +145,7 @@ def c_head_z(env, qpos):
 
 @pytest.fixture(scope="module")
 def walker():
-    env = envs.make("mp_walker", backend="mjx")
+    env = envs.make("mp_walker", backend="mujoco")
     z = np.zeros(env.action_size)
     cases = {
         "still": ({}, {}, z),
@@ -208,7 +210,7 @@ def test_walker_energy(walker):
 
 @pytest.fixture(scope="module")
 def swimmer():
-    env = envs.make("mp_swimmer", backend="mjx")
+    env = envs.make("mp_swimmer", backend="mujoco")
     z = np.zeros(env.action_size)
     cases = {
         "still": ({}, {}, z),
