@@ -126,18 +126,26 @@ def test_a_literal_output_comes_back_as_a_jax_array():
 
 
 def test_mjx_step_is_unchanged_to_float32_rounding():
-    env = envs.make("mp_halfcheetah", backend="mjx")
-    reset = jax.jit(jax.vmap(lambda k: env.reset(k).data))
-    data = reset(jax.random.split(jax.random.PRNGKey(0), 4)).replace(ctrl=jnp.full((4, env.action_size), 0.7))
+    # MP-Hopper: floor contacts, so the constraint solver factorises at every step, and the
+    # cheapest such MJX step to trace (MP-HalfCheetah's test took 85 s of one core, mostly
+    # tracing). The states are built without a jitted reset (one MJX trace fewer): mjx.step
+    # runs the forward pass itself.
+    env = envs.make("mp_hopper", backend="mjx")
+    noise = np.random.default_rng(0).uniform(-0.1, 0.1, (4, env.mj_model.nq)).astype(np.float32)
+    one = mjx.make_data(env.mjx_model)
+    data = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (4,) + x.shape), one).replace(
+        qpos=jnp.asarray(env.init_qpos + noise), ctrl=jnp.full((4, env.action_size), 0.7))
     step = functools.partial(mjx.step, env.mjx_model)
     fast = unroll_small_ops(step)
-    assert not {"cholesky", "triangular_solve"} & _primitives(jax.vmap(fast), data)
 
     def run(f):
-        scan = jax.jit(lambda d: jax.lax.scan(lambda d, _: (jax.vmap(f)(d), None), d, None, length=10)[0])
-        return scan.lower(data).compile(compiler_options=FAST_COMPILE)(data)  # a tolerance check
+        """Ten vmapped steps: the end state, and the primitives of the one trace."""
+        traced = jax.jit(lambda d: jax.lax.scan(lambda d, _: (jax.vmap(f)(d), None), d, None, length=10)[0]).trace(data)
+        return traced.lower().compile(compiler_options=FAST_COMPILE)(data), primitive_names(traced.jaxpr)  # a tolerance check
 
-    a, b = run(step), run(fast)
+    (a, plain), (b, rewritten) = run(step), run(fast)
+    assert {"cholesky", "triangular_solve"} <= plain  # MJX's own step factorises: the rewrite has work to do
+    assert not {"cholesky", "triangular_solve"} & rewritten
     np.testing.assert_allclose(b.qpos, a.qpos, atol=1e-5)
     np.testing.assert_allclose(b.qvel, a.qvel, atol=1e-3)
 
