@@ -4,7 +4,7 @@ Runs in subprocesses because XLA's host device count is fixed when jax starts. S
 tolerance: bitwise for the pure-JAX envs and the ``mujoco`` backend, at the demo's size
 (MP-CargoRobot, N = 64, observation normalisation on; 40 generations) and on MP-HalfCheetah
 ``mujoco`` (N = 16, G = 5, T = 100): every float sum and broadcast division the selection
-reads goes through ``mppn_jax.core.numerics``, which rounds alike in every compile; for MJX rollouts XLA partitions the batched
+reads goes through ``mppn_jax.core.numerics``, which rounds alike in every compile; for MJX rollouts (MP-Hopper, N = 8, T = 5) XLA partitions the batched
 contact/constraint math differently per device, and float32 episode means agree to 1e-4.
 """
 
@@ -37,7 +37,9 @@ print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.toli
 EVALUATE = r"""
 import json, jax, envs
 from mppn_jax.rl.rollout import env_problem
-problem = env_problem(envs.make("mp_halfcheetah", backend="mjx"), horizon=5, hidden_sizes=(16,))
+# MP-Hopper: floor contacts from the first step, and the smallest such MJX program to trace
+# (MP-HalfCheetah's took 56 s of CPU per process here, MP-Hopper's 41 s)
+problem = env_problem(envs.make("mp_hopper", backend="mjx"), horizon=5, hidden_sizes=(16,))
 params = problem.init(jax.random.PRNGKey(0), 8)
 key = jax.random.PRNGKey(1)
 # a tolerance check: the cheap optimisation level (tests/mjx_probe.py)
