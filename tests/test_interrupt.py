@@ -98,7 +98,9 @@ def test_a_second_signal_aborts_at_once(tmp_path):
 
 @pytest.mark.parametrize("env_args,generations", [
     (["--env", "mp_cargorobot", "--population-size", "8", "--horizon", "20"], 200_000),
-    (["--env", "mp_halfcheetah", "--backend", "mujoco", "--population-size", "8", "--horizon", "20"], 200_000),
+    # test_distributed's and test_sharding's MP-HalfCheetah shape (N = 16, T = 50), two devices:
+    # the suite compiles that program once and the three files load it from its cache
+    (["--env", "mp_halfcheetah", "--backend", "mujoco", "--population-size", "16", "--horizon", "50"], 200_000),
 ], ids=["cargorobot", "halfcheetah-mujoco"])
 def test_kill_9_then_resume_is_bitwise_the_uninterrupted_run(tmp_path, env_args, generations):
     out = tmp_path / "run"

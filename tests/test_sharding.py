@@ -3,7 +3,7 @@
 Runs in subprocesses because XLA's host device count is fixed when jax starts. Stated
 tolerance: bitwise for the pure-JAX envs and the ``mujoco`` backend, at the demo's size
 (MP-CargoRobot, N = 64, observation normalisation on; 40 generations) and on MP-HalfCheetah
-``mujoco`` (N = 16, G = 5, T = 100): every float sum and broadcast division the selection
+``mujoco`` (N = 16, G = 5, T = 50): every float sum and broadcast division the selection
 reads goes through ``mppn_jax.core.numerics``, which rounds alike in every compile; for MJX rollouts (MP-Hopper, N = 8, T = 5) XLA partitions the batched
 contact/constraint math differently per device, and float32 episode means agree to 1e-4.
 """
@@ -83,8 +83,10 @@ def test_mjx_rollout_agrees_on_one_and_two_devices():
 NATIVE = r"""
 import json, jax
 from mppn_jax import Config, evolve
+# test_distributed's MP-HalfCheetah shape (N = 16, T = 50): its one-process, two-device run is
+# this two-device program, so whichever file runs second loads it from the suite's cache
 r = evolve(Config(env="mp_halfcheetah", env_options={"backend": "mujoco"}, population_size=16, generations=5,
-                  horizon=100, progress=False))
+                  horizon=50, progress=False))
 print(json.dumps({"devices": jax.local_device_count(), "fitness": r.fitness.tolist(),
                   "population": r.population.tolist(), "shardable": r.problem.shardable,
                   "population_hv": r.history["population_hv"].tolist(), "epsilon": r.history["epsilon"].tolist()}))
