@@ -3,16 +3,19 @@ population as one process with two devices.
 
 Oracles: the one-process, two-device run of the same command (bitwise: every float sum the
 selection reads goes through ``mppn_jax.core.numerics``, and MuJoCo C is bitwise at any batching, so
-MP-HalfCheetah on ``mujoco`` is bitwise too, not merely within tolerance), also under
-``--distributed auto`` with ``srun``'s variables, and an uninterrupted run for one resumed in two
-processes. A process that dies or never comes must end the others within a bounded time with a
+MP-HalfCheetah on ``mujoco`` is bitwise, not merely within tolerance), set up by ``--distributed
+auto`` from ``srun``'s variables, and an uninterrupted run for one resumed in two processes set up
+by ``--coordinator`` flags. Every run is MP-HalfCheetah on the ``mujoco`` backend: each process
+steps its members through the FFI handler on its own device, the code path of the pure-JAX envs
+plus the host physics (the suite's budget holds one env here; docs/performance.md). A process that dies or never comes must end the others within a bounded time with a
 clear message; a signal to one process stops all at one generation; a checkpoint missing for one
 process fails all with the same line.
 
 Every child runs ``python -m mppn_jax run`` with a wall-clock bound and is killed in
 ``finally``; ports come from binding port 0 on 127.0.0.1. To fit a 2-core machine, the
 children share a persistent compilation cache (the suite's, tests/conftest.py): the runs after the
-first of each kind reuse its compiles.
+first of each kind reuse its compiles, and the one-process, two-device program is the one
+test_sharding and test_interrupt run at the same shape.
 """
 
 from __future__ import annotations
@@ -33,7 +36,6 @@ pytestmark = pytest.mark.slow
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BOUND_S = 420  # any child still running after this is killed (the test fails, never hangs)
-CARGO = ["--env", "mp_cargorobot", "--population-size", "64", "--generations", "20"]
 CHEETAH = ["--env", "mp_halfcheetah", "--backend", "mujoco", "--population-size", "16", "--generations", "3",
            "--horizon", "50"]
 
@@ -118,20 +120,19 @@ def _slurm(port: int, rank: int) -> dict:
 
 @pytest.fixture(scope="module")
 def runs(workdir):
-    """The four runs the equality tests compare, all started at once (their compiles overlap):
-    the two-process MP-CargoRobot run set up by ``--distributed auto`` from ``srun``'s variables,
-    the MP-HalfCheetah one by ``--coordinator`` flags; and process 0 of a two-process run whose
-    process 1 never comes (``--init-timeout 5``)."""
-    out = {k: str(workdir / k) for k in ("cargo1", "cargo2", "cheetah1", "cheetah2", "alone")}
+    """The two runs the equality test compares, started at once (their compiles overlap): one
+    process with two devices, and two processes with one each, set up by ``--distributed auto``
+    from ``srun``'s variables; and process 0 of a two-process run whose process 1 never comes
+    (``--init-timeout 5``)."""
+    out = {k: str(workdir / k) for k in ("cheetah1", "cheetah2", "alone")}
     port = _free_port()
     with Children(str(workdir / "cache"), str(workdir)) as c:
-        alone = c.start("alone", [*CARGO, "--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2",
+        alone = c.start("alone", [*CHEETAH, "--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2",
                                   "--process-id", "0", "--init-timeout", "5", "--out", out["alone"]])
-        procs = [c.start("cargo1", [*CARGO, "--out", out["cargo1"]], devices=2),
-                 *[c.start(f"cargo2.{i}", [*CARGO, "--distributed", "auto", "--out", out["cargo2"] + (".p1" if i else "")],
-                           extra_env=_slurm(port, i)) for i in (0, 1)],
-                 c.start("cheetah1", [*CHEETAH, "--out", out["cheetah1"]], devices=2),
-                 *c.pair("cheetah2", CHEETAH, out["cheetah2"])]
+        procs = [c.start("cheetah1", [*CHEETAH, "--out", out["cheetah1"]], devices=2),
+                 *[c.start(f"cheetah2.{i}", [*CHEETAH, "--distributed", "auto",
+                                             "--out", out["cheetah2"] + (".p1" if i else "")],
+                           extra_env=_slurm(port, i)) for i in (0, 1)]]
         out["alone_rc"], out["alone_log"] = c.wait(alone, timeout=120), c.text(alone)
         c.ok(*procs)
     return out
@@ -157,21 +158,16 @@ def _assert_same_run(a: str, b: str):
         assert fa.read() == fb.read()
 
 
-def test_two_processes_are_bitwise_one_process_with_two_devices_on_cargorobot(runs):
-    # Set up by --distributed auto from srun's variables: the SLURM path end to end.
-    doc, _ = _results(runs["cargo2"])
-    assert "2048" in doc["versions"]["devices"]  # process 1's CPU device: the run spanned two processes
-    assert "2048" not in _results(runs["cargo1"])[0]["versions"]["devices"]
-    _assert_same_run(runs["cargo1"], runs["cargo2"])
-    assert not os.path.exists(runs["cargo2"] + ".p1")  # process 1 wrote nothing
-
-
 def test_two_processes_are_bitwise_one_process_with_two_devices_on_halfcheetah_mujoco(runs):
-    # Bitwise, not only within the MuJoCo tolerance: each process steps its half of the
-    # population through the FFI handler on its own device, and MuJoCo C's batch is bitwise
-    # at any batching and thread count.
+    # Set up by --distributed auto from srun's variables: the SLURM path end to end. Bitwise,
+    # not only within the MuJoCo tolerance: each process steps its half of the population
+    # through the FFI handler on its own device, and MuJoCo C's batch is bitwise at any
+    # batching and thread count.
+    doc, _ = _results(runs["cheetah2"])
+    assert "2048" in doc["versions"]["devices"]  # process 1's CPU device: the run spanned two processes
+    assert "2048" not in _results(runs["cheetah1"])[0]["versions"]["devices"]
     _assert_same_run(runs["cheetah1"], runs["cheetah2"])
-    assert not os.path.exists(runs["cheetah2"] + ".p1")
+    assert not os.path.exists(runs["cheetah2"] + ".p1")  # process 1 wrote nothing
 
 
 def test_a_process_that_never_joins_ends_the_other_within_the_init_timeout(runs):
@@ -192,7 +188,7 @@ def ends(runs, workdir):
     processes (``resume``) and run uninterrupted by one process with two devices
     (``uninterrupted``). Per name: ``{"rc": [...], "log": [...], "out": folder, "took": s}``
     (``took``: from the signal to the last process's end)."""
-    long_run = [a if a != "20" else "100000" for a in CARGO]
+    long_run = [a if a != "3" else "100000" for a in CHEETAH]
     out = {k: str(workdir / k) for k in ("dies1", "dies0", "term", "missing", "uninterrupted")}
     found = {}
     with Children(str(workdir / "cache"), str(workdir)) as c:
@@ -200,7 +196,7 @@ def ends(runs, workdir):
                  "dies0": c.pair("dies0", long_run, out["dies0"]),
                  "term": c.pair("term", long_run, out["term"])}
         port = _free_port()
-        ckpt = {0: os.path.join(runs["cargo2"], "checkpoint.npz"), 1: str(workdir / "nowhere" / "checkpoint.npz")}
+        ckpt = {0: os.path.join(runs["cheetah2"], "checkpoint.npz"), 1: str(workdir / "nowhere" / "checkpoint.npz")}
         runs_["missing"] = [c.start(f"missing.{i}", ["--resume", ckpt[i], "--generations", "30", "--coordinator",
                                                      f"127.0.0.1:{port}", "--num-processes", "2", "--process-id",
                                                      str(i), "--out", out["missing"] + (".p1" if i else "")])
@@ -226,7 +222,7 @@ def ends(runs, workdir):
         resumed = os.path.join(out["dies1"], "checkpoint.npz")
         with np.load(resumed) as z:
             total = str(json.loads(str(z["header_json"]))["generation"] + 10)
-        c.ok(c.start("uninterrupted", [*[a if a != "20" else total for a in CARGO], "--out", out["uninterrupted"]],
+        c.ok(c.start("uninterrupted", [*[a if a != "3" else total for a in CHEETAH], "--out", out["uninterrupted"]],
                      devices=2),
              *c.pair("resume", ["--resume", resumed, "--generations", total], out["dies1"]))
     found["uninterrupted"] = {"out": out["uninterrupted"]}
