@@ -26,12 +26,14 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 STEP_DONE = r"compiling the generation step \(.*\)… [0-9.]+ s\n"
 
 
-def _run_until(tmp_path, pattern, signals, delay=0.3, generations=300, wait=None):
+def _run_until(tmp_path, pattern, signals, delay=0.3, generations=300, wait=None, cache=None):
     """Start the demo (N 8), send ``signals`` once stderr matches ``pattern`` (or after ``wait``
-    seconds), return ``(rc, stderr after the first signal, seconds from it to the exit, out)``."""
+    seconds), return ``(rc, stderr after the first signal, seconds from it to the exit, out)``.
+
+    ``cache``: the compile cache folder (default: a fresh one, so every phase really compiles)."""
     out = str(tmp_path / "out")
     cmd = [sys.executable, "-m", "mppn_jax", "run", "--out", out, "--population-size", "8",
-           "--generations", str(generations), "--compile-cache", str(tmp_path / "cache")]
+           "--generations", str(generations), "--compile-cache", str(cache or tmp_path / "cache")]
     env = {**os.environ, "MPPN_JAX_CPU_DEVICES": "1"}
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
     seen = b""
@@ -83,8 +85,15 @@ def test_a_signal_during_a_compile_exits_at_once_and_leaves_nothing(tmp_path, ph
     assert len([line for line in tail.splitlines() if line.strip()]) == 1, after  # one line from the signal on
 
 
-def test_a_signal_in_the_loop_stops_at_a_chunk_and_writes_a_resumable_run(tmp_path):
-    rc, _, after, took, out = _run_until(tmp_path, STEP_DONE, [signal.SIGINT], delay=0.5)
+@pytest.fixture(scope="module")
+def loop_cache(tmp_path_factory):
+    """One compile cache for the two tests that signal inside the loop: the second loads what the
+    first compiled (their signals come after the compiles, so a warm cache changes nothing)."""
+    return tmp_path_factory.mktemp("loop-cache")
+
+
+def test_a_signal_in_the_loop_stops_at_a_chunk_and_writes_a_resumable_run(tmp_path, loop_cache):
+    rc, _, after, took, out = _run_until(tmp_path, STEP_DONE, [signal.SIGINT], delay=0.5, cache=loop_cache)
     _clean(rc, after, signal.SIGINT)
     assert "resume with: python -m mppn_jax run --resume" in after
     final = json.load(open(os.path.join(out, "results.json")))["final"]
@@ -92,8 +101,9 @@ def test_a_signal_in_the_loop_stops_at_a_chunk_and_writes_a_resumable_run(tmp_pa
     assert os.path.exists(os.path.join(out, "checkpoint.npz"))
 
 
-def test_a_second_signal_aborts_at_once_with_one_line(tmp_path):
-    rc, _, after, took, out = _run_until(tmp_path, STEP_DONE, [signal.SIGINT, signal.SIGINT], delay=0.3)
+def test_a_second_signal_aborts_at_once_with_one_line(tmp_path, loop_cache):
+    rc, _, after, took, out = _run_until(tmp_path, STEP_DONE, [signal.SIGINT, signal.SIGINT], delay=0.3,
+                                         cache=loop_cache)
     _clean(rc, after, signal.SIGINT)
     assert "aborting at once" in after and took < 5, (took, after)
 
