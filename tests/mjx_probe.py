@@ -1,4 +1,4 @@
-"""Tests of MJX programs held to an oracle within a tolerance: their compile options; and the
+"""Tests of MJX programs held to an oracle within a tolerance: their compile options, and the
 one-compile probe of hand-made states the objective-term tests share.
 
 The options halve the compile of such programs on XLA:CPU (MP-Hopper's MJX rollout 16 s -> 7 s,
@@ -13,7 +13,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
 from mppn_jax.runner.prepare import compiler_options
 
@@ -45,8 +44,7 @@ def run_cases(env, cases):
     """cases: {name: (qpos offsets {index: value}, qvel {index: value}, action (nu,))}.
 
     Each case: reset with ``KEY``, add the offsets to ``qpos``, set ``qvel``, refresh the
-    kinematics (``mjx.forward``; MuJoCo C's ``mj_forward`` through the env's reset on
-    ``backend="mujoco"``), one ``env.step``. Returns per case the reset / edited / stepped
+    kinematics (MuJoCo C's ``mj_forward``, through the env's own reset), one ``env.step``. Returns per case the reset / edited / stepped
     ``qpos``, the stepped ``qvel``, the terms by objective name and the metrics.
 
     The objective terms are one function of a ``Physics`` view on either backend
@@ -54,16 +52,14 @@ def run_cases(env, cases):
     term tests take ``backend="mujoco"``: their probe then compiles in a second or two, where an
     MJX probe traced and compiled MJX for 20-80 s per env.
     """
+    if env.native is None:
+        raise ValueError(f"run_cases probes MuJoCo C states: make {env.name} with backend='mujoco'")
     nq, nv = env.mj_model.nq, env.mj_model.nv
 
     def probe(dq, qv, a):
         s0 = env.reset(KEY)
         q_reset = env.physics(s0.data).qpos
-        if env.native is not None:  # MuJoCo C: the reset's mj_forward at the edited state
-            data = env.native.reset(q_reset + dq, qv)
-        else:
-            data = s0.data.replace(qpos=s0.data.qpos + dq, qvel=qv)
-            data = mjx.forward(env.mjx_model, data)
+        data = env.native.reset(q_reset + dq, qv)  # the reset's mj_forward at the edited state
         s1 = env.step(s0.replace(data=data), a)
         p0, p1 = env.physics(data), env.physics(s1.data)
         return q_reset, p0.qpos, p1.qpos, p1.qvel, s1.reward, s1.metrics
