@@ -144,8 +144,9 @@ def test_readme_usage_names_the_parsers_flags_and_choices():
         if "|" in meta and actions[flag].choices is not None:
             assert set(meta.split("|")) == set(actions[flag].choices), f"README's usage: {flag} {meta}"
     missing = {o for o in actions if o.startswith("--") and o != "--help"} - {f for f, _ in shown}
-    scale = open(os.path.join(ROOT, "docs", "scale.md"), encoding="utf-8").read()  # the multi-host flags
-    assert not {o for o in missing if o not in scale}, f"no doc names {sorted(missing)}"
+    # The multi-host flags are docs/scale.md's; every Config field's flag is in docs/usage.md's table.
+    docs = "".join(open(os.path.join(ROOT, "docs", f), encoding="utf-8").read() for f in ("scale.md", "usage.md"))
+    assert not {o for o in missing if f"`{o}`" not in docs and o not in docs}, f"no doc names {sorted(missing)}"
 
 
 def test_every_documented_command_is_checked_somewhere():

@@ -14,7 +14,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Lowest first; a module may import its own layer and those before it.
 LAYERS = (
-    ("errors", "_version"),
+    ("errors", "_version", "fields"),
     ("core",),
     ("rl",),
     ("variation", "algorithms"),

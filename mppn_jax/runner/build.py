@@ -14,14 +14,13 @@ import dataclasses
 import json
 from typing import Any, Optional
 
-from mppn_jax.runner.config import Config, ConfigError
+from mppn_jax.runner.config import FIELDS, KIND, Config, ConfigError
 from mppn_jax.core.problems import TEST_PROBLEMS, Problem
 from mppn_jax.rl.rollout import env_problem
 
 # The config fields that make the problem: runs that differ only in others (seed,
 # generations, numeric knobs) share one problem, and with it its engine and compiles.
-PROBLEM_FIELDS = ("env", "env_options", "horizon", "episodes_per_member", "hidden_sizes", "activation", "init_scale",
-                  "policy")
+PROBLEM_FIELDS = tuple(name for name in FIELDS if KIND[name] == "problem")  # as each field is declared
 # Envs an EnvCache keeps (least recently used dropped first); a handful covers any sweep.
 ENV_CACHE_SIZE = 16
 

@@ -15,6 +15,7 @@ from typing import Any, Dict, Optional, Tuple
 import numpy as np
 
 from mppn_jax import algorithms
+from mppn_jax import fields as fields_lib
 from mppn_jax import variation as variation_lib
 from mppn_jax.errors import ConfigError
 from mppn_jax.runner.config_negotiation import REFERENCES, RELAXATIONS, NegotiationSpec  # noqa: F401 (the CLI's choices)
@@ -36,8 +37,9 @@ LEGACY_CONSENSUS = "paper"
 
 PARTS = (("run_spec", RunSpec), ("policy_spec", PolicySpec), ("variation_spec", VariationSpec),
          ("negotiation_spec", NegotiationSpec), ("ppo_spec", PPOSpec), ("pg_spec", PGSpec))
-# Each flat field name -> the part that holds it.
+# Each flat field name -> the part that holds it, and its declared kind (``mppn_jax.fields``).
 OWNER: Dict[str, str] = {f.name: part for part, cls in PARTS for f in dataclasses.fields(cls)}
+KIND: Dict[str, str] = {name: d.kind for _, cls in PARTS for name, d, _ in fields_lib.declarations(cls)}
 # The flat fields in the order results.json and checkpoints have always listed them.
 FIELDS: Tuple[str, ...] = (
     "env", "env_options", "algorithm", "population_size", "generations", "horizon",
@@ -102,6 +104,10 @@ class Config:
         if part is None or part not in self.__dict__:
             raise AttributeError(f"'Config' object has no attribute {name!r}")
         return getattr(self.__dict__[part], name)
+
+    def part_of(self, name: str):
+        """The part holding the flat field ``name`` (its declaration is that part's)."""
+        return getattr(self, OWNER[name])
 
     # ---- validation that needs no problem --------------------------------------------------
     def validate_fields(self) -> None:

@@ -14,7 +14,8 @@ import numpy as np
 from mppn_jax import algorithms
 from mppn_jax.core.consensus import RULES as CONSENSUS_RULES
 from mppn_jax.core.negotiation import RELAX_RING
-from mppn_jax.runner.config_parts import as_tuple, fail, is_int, is_num
+from mppn_jax import fields as F_
+from mppn_jax.fields import as_tuple, declare, fail, is_num
 
 Reference = Union[str, Tuple[float, ...]]
 PerParty = Union[float, Tuple[float, ...]]
@@ -23,117 +24,63 @@ RELAXATIONS = ("expire", "ceiling", "ratchet")
 REFERENCES = ("ideal", "initial")
 
 
+def _reference_ok(v) -> bool:
+    if isinstance(v, str):
+        return v in REFERENCES
+    return isinstance(v, tuple) and bool(v) and all(
+        (isinstance(r, str) and r in REFERENCES) or (isinstance(r, tuple) and all(is_num(x) for x in r)) for r in v)
+
+
+def _reference_value(v):
+    if isinstance(v, (list, tuple)):
+        return tuple(r if isinstance(r, str) else tuple(float(x) if is_num(x) else x for x in r)
+                     if isinstance(r, (list, tuple)) else r for r in v)
+    return v
+
+
 @dataclasses.dataclass(frozen=True)
 class NegotiationSpec:
-    """ε-negotiation, the reference, the fill key, constraints and metrics (docs/method.md §2–§4, §7).
+    """ε-negotiation, the reference, the fill key, constraints and metrics (docs/method.md §2–§4, §7, §14)."""
 
-    Attributes:
-        epsilon_init: initial ε, one value or one per party, in [0, 1].
-        delta_epsilon: Δε, in (0, 1).
-        epsilon_min: floor ε_min, in [0, epsilon_init].
-        epsilon_max: ceiling ε_max, in [epsilon_init, inf).
-        tau: joint threshold τ; ``None`` = N / 2.
-        reference: per party ``"ideal"`` (the best of each objective over C, every generation),
-            ``"initial"`` (the initial population's ideal, fixed for the run: Alg. 2 line 8) or a
-            raw-units target vector of that party's objectives; a single string applies to all parties.
-        fill: how ``mppn`` (and ``mppn_moppo``) order the members inside each ε group
-            (docs/method.md §4; SPEC revision 3): ``"rank"`` (NSGA-II's non-domination rank over
-            all M normalised objectives, then crowding: Alg. 2 line 20's crowded comparison),
-            ``"level_sum"`` (``Σ_k L_k``, then crowding: revision 2's key, which earlier results
-            used) or ``"crowding"`` (crowding alone). Other algorithms ignore it.
-        relaxation: how a relaxed ε comes back (docs/method.md §3, D19): ``"expire"`` (the
-            ratchet, except that a relaxation no shrink has taken back is undone
-            ``relax_window`` generations after it was made), ``"ceiling"``
-            (a relaxation never raises ε above ε_init) or ``"ratchet"`` (revision 2: a relaxation
-            lasts until the joint set is large enough again; earlier results used it).
-        relax_window: W of ``relaxation="expire"``, an integer in [1, 64] (default 10).
-        metric_weights: MPHV/MPSP weights per party; ``None`` = 1 − epsilon_init.
-        constraint_thresholds: raw-units thresholds ``d_i`` for the safety objectives (those of
-            parties 2..K, in objective order), used by ``cnsga2`` (``f_i ≥ d_i``) and by
-            ``hard_constraints``; ``None`` = the midpoint ``(low + high) / 2`` of each one's
-            normalisation range (the per-env tables in ``envs/``).
-        hard_constraints: ``mppn`` only: the safety parties are hard constraints (docs/method.md §3,
-            App. E.2): their reference is fixed at the thresholds and their ε is 0.
-        jain_alpha: α of the adjusted Jain index (App. D.4).
-        consensus_rule: how the reported consensus is chosen from the front (docs/method.md
-            §14): ``"maximin"`` (default: the largest worst share of the parties' front HV, over
-            per-party acceptance thresholds), ``"nash"`` (Nash bargaining over them: the largest
-            product of the shares) or ``"paper"`` (the members every party accepts at the final
-            ε; what runs before SPEC revision 4 reported).
-        consensus_size: the most members ``"nash"`` and ``"maximin"`` may put in the consensus,
-            an integer in [1, population_size]; ``None`` = τ.
-    """
-
-    epsilon_init: PerParty = 0.5
-    delta_epsilon: float = 0.9
-    epsilon_min: PerParty = 0.01
-    epsilon_max: PerParty = 1.0
-    tau: Optional[float] = None
-    reference: Union[str, Tuple[Reference, ...]] = "ideal"
-    fill: str = "rank"
-    relaxation: str = "expire"
-    relax_window: int = 10
-    metric_weights: Optional[Tuple[float, ...]] = None
-    constraint_thresholds: Optional[Tuple[float, ...]] = None
-    hard_constraints: bool = False
-    jain_alpha: float = 0.1
-    consensus_rule: str = "maximin"
-    consensus_size: Optional[int] = None
+    epsilon_init: PerParty = declare(0.5, F_.per_party(0.0, 1.0), "initial ε, one value or one per party", "knob")
+    delta_epsilon: float = declare(0.9, F_.number(0, 1, lo_open=True, hi_open=True), "Δε, the shrink/relax factor",
+                                   "knob")
+    epsilon_min: PerParty = declare(0.01, F_.per_party(0.0), "floor ε_min, at most epsilon_init", "knob")
+    epsilon_max: PerParty = declare(1.0, F_.per_party(0.0), "ceiling ε_max, at least epsilon_init", "knob")
+    tau: Optional[float] = declare(None, F_.number(0, none="None (= population_size / 2)"),
+                                   "joint-set threshold τ", "knob")
+    reference: Union[str, Tuple[Reference, ...]] = declare("ideal", F_.custom(
+        "'ideal' | 'initial' or one entry per party ('ideal', 'initial' or a target vector)", _reference_ok,
+        "nowhere", lambda: {"choices": REFERENCES}, normalise=_reference_value),
+        "per party: ideal (the best over C, each generation), initial (the initial population's ideal, fixed: "
+        "Alg. 2 line 8) or a raw target vector (--config); one string applies to all", "knob")
+    fill: str = declare("rank", F_.choice(algorithms.FILLS), "mppn's order inside each ε group: rank (NSGA-II's "
+                        "rank over all objectives, then crowding), level_sum (revision 2) or crowding (§4)")
+    relaxation: str = declare("expire", F_.choice(RELAXATIONS), "how a relaxed ε comes back: expire (undone "
+                              "relax_window generations later unless a shrink took it back), ceiling (never above "
+                              "ε_init) or ratchet (revision 2; §3)", "knob")
+    relax_window: int = declare(10, F_.integer(1, RELAX_RING), "W of relaxation expire", "knob")
+    metric_weights: Optional[Tuple[float, ...]] = declare(None, F_.numbers("None or one number >= 0 per party", 0),
+                                                          "MPHV/MPSP weights per party; None = 1 − epsilon_init",
+                                                          "knob")
+    constraint_thresholds: Optional[Tuple[float, ...]] = declare(None, F_.numbers(
+        "None or one finite number per safety objective"), "raw-units thresholds d_i of the safety objectives "
+        "(cnsga2: f_i >= d_i; hard_constraints); None = each range's midpoint", "knob")
+    hard_constraints: bool = declare(False, F_.boolean(), "mppn only: the safety parties are hard constraints at "
+                                     "constraint_thresholds (reference fixed there, ε 0; §3, App. E.2)", "knob")
+    jain_alpha: float = declare(0.1, F_.number(0, lo_open=True), "α of the adjusted Jain index (App. D.4)", "knob")
+    consensus_rule: str = declare("maximin", F_.choice(CONSENSUS_RULES), "how the reported consensus is chosen "
+                                  "(§14): maximin (the largest worst party share), nash (the largest product) or "
+                                  "paper (the members every party accepts at the final ε)")
+    consensus_size: Optional[int] = declare(None, F_.integer(1, none="None (= tau)"),
+                                            "the most members nash and maximin may put in the consensus", "knob")
 
     def __post_init__(self):
-        for name in ("epsilon_init", "epsilon_min", "epsilon_max", "metric_weights", "constraint_thresholds"):
-            if isinstance(getattr(self, name), (list, tuple)):
-                object.__setattr__(self, name, tuple(getattr(self, name)))
-        if isinstance(self.reference, (list, tuple)):
-            object.__setattr__(self, "reference", tuple(r if isinstance(r, str) else tuple(float(x) for x in r)
-                                                        for r in self.reference))
         self.validate()
 
     def validate(self) -> None:
         """Check every field of this part (one-line ``ConfigError``)."""
-        for name in ("epsilon_init", "epsilon_min", "epsilon_max"):
-            v = getattr(self, name)
-            vals = v if isinstance(v, tuple) else (v,)
-            if not vals or not all(is_num(x) and x >= 0 for x in vals):
-                fail(name, v, "a number >= 0 or one such number per party")
-        if not all(x <= 1 for x in as_tuple(self.epsilon_init)):
-            fail("epsilon_init", self.epsilon_init, "values in [0, 1]")
-        if not is_num(self.delta_epsilon) or not (0 < self.delta_epsilon < 1):
-            fail("delta_epsilon", self.delta_epsilon, "a number in (0, 1)")
-        if self.tau is not None and (not is_num(self.tau) or self.tau < 0):
-            fail("tau", self.tau, "None (= population_size / 2) or a number >= 0")
-        allowed = "'ideal' | 'initial' or one entry per party ('ideal', 'initial' or a target vector)"
-        if isinstance(self.reference, str):
-            if self.reference not in REFERENCES:
-                fail("reference", self.reference, allowed)
-        elif not isinstance(self.reference, tuple) or not self.reference:
-            fail("reference", self.reference, allowed)
-        else:
-            for r in self.reference:
-                if isinstance(r, str) and r not in REFERENCES:
-                    fail("reference", self.reference, "entries 'ideal', 'initial' or a tuple of finite numbers")
-                if not isinstance(r, str) and not all(is_num(x) for x in r):
-                    fail("reference", self.reference, "entries 'ideal' or a tuple of finite numbers")
-        if self.fill not in algorithms.FILLS:
-            fail("fill", self.fill, " | ".join(algorithms.FILLS))
-        if self.relaxation not in RELAXATIONS:
-            fail("relaxation", self.relaxation, " | ".join(RELAXATIONS))
-        if not is_int(self.relax_window) or not (1 <= self.relax_window <= RELAX_RING):
-            fail("relax_window", self.relax_window, f"an integer in [1, {RELAX_RING}]")
-        if self.metric_weights is not None and not all(is_num(w) and w >= 0 for w in self.metric_weights):
-            fail("metric_weights", self.metric_weights, "None or one number >= 0 per party")
-        if self.constraint_thresholds is not None and (
-            not isinstance(self.constraint_thresholds, tuple) or not all(is_num(x) for x in self.constraint_thresholds)
-        ):
-            fail("constraint_thresholds", self.constraint_thresholds, "None or one finite number per safety objective")
-        if not isinstance(self.hard_constraints, bool):
-            fail("hard_constraints", self.hard_constraints, "true | false")
-        if not is_num(self.jain_alpha) or self.jain_alpha <= 0:
-            fail("jain_alpha", self.jain_alpha, "a number > 0")
-        if self.consensus_rule not in CONSENSUS_RULES:
-            fail("consensus_rule", self.consensus_rule, " | ".join(CONSENSUS_RULES))
-        if self.consensus_size is not None and (not is_int(self.consensus_size) or self.consensus_size < 1):
-            fail("consensus_size", self.consensus_size, "None (= tau) or an integer >= 1")
+        F_.validate(self)
 
     def per_party(self, name: str, num_parties: int) -> np.ndarray:
         """Broadcast a per-party field to ``(K,)``, checking its length."""
@@ -210,18 +157,19 @@ class NegotiationSpec:
             fail("metric_weights", self.metric_weights, f"None or exactly {k} numbers")
         tau = population_size / 2 if self.tau is None else self.tau
         size = max(1, int(round(tau))) if self.consensus_size is None else self.consensus_size
-        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        leaf = lambda name, value: F_.leaf(self, name, value)  # noqa: E731 (each knob typed by its declaration)
         params = {
-            "delta_epsilon": f32(self.delta_epsilon),
-            "epsilon_min": f32(eps_min),
-            "epsilon_max": f32(eps_max),
-            "tau": f32(tau),
-            "relax_window": jnp.asarray(self.relax_window if self.relaxation == "expire" else 0, jnp.int32),
-            "relax_cap": f32(eps_init if self.relaxation == "ceiling" else eps_max),
-            "weights": f32(weights),
-            "jain_alpha": f32(self.jain_alpha),
-            "consensus_size": jnp.asarray(min(size, population_size), jnp.int32),
+            "delta_epsilon": F_.leaf(self, "delta_epsilon"),
+            "epsilon_min": leaf("epsilon_min", eps_min),
+            "epsilon_max": leaf("epsilon_max", eps_max),
+            "tau": leaf("tau", tau),
+            "relax_window": F_.leaf(self, "relax_window", self.relax_window if self.relaxation == "expire" else 0),
+            "relax_cap": leaf("relaxation", eps_init if self.relaxation == "ceiling" else eps_max),
+            "weights": leaf("metric_weights", weights),
+            "jain_alpha": F_.leaf(self, "jain_alpha"),
+            "consensus_size": leaf("consensus_size", min(size, population_size)),
         }
+        f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
         tables = {"thresholds": f32(thresholds), "ref_fixed": jnp.asarray(fixed), "ref_values": f32(values),
                   "ref_initial": jnp.asarray(initial)}
         return params, tables, eps_init

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mppn_jax import fields
 from mppn_jax.variation.base import Variation
 
 
@@ -96,6 +97,6 @@ def de_rand_1_bin(
 VARIATION = Variation(
     name="de",
     apply=lambda key, population, fitness, knobs, bounds: de_rand_1_bin(key, population, knobs.F, knobs.CR, bounds),
-    knobs=lambda config, num_params: DEKnobs(jnp.asarray(config.F, jnp.float32), jnp.asarray(config.CR, jnp.float32)),
+    knobs=lambda config, num_params: DEKnobs(fields.leaf(config, "F"), fields.leaf(config, "CR")),
     fields=("F", "CR"),
 )

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mppn_jax import fields
 from mppn_jax.variation.base import Bounds, Variation, tournament
 
 
@@ -27,6 +28,6 @@ def gaussian(key: jax.Array, population: jax.Array, knobs: GaussianKnobs, bounds
 VARIATION = Variation(
     name="gaussian",
     apply=lambda key, population, fitness, knobs, bounds: gaussian(key, population, knobs, bounds),
-    knobs=lambda config, num_params: GaussianKnobs(jnp.asarray(config.sigma, jnp.float32)),
+    knobs=lambda config, num_params: GaussianKnobs(fields.leaf(config, "sigma")),
     fields=("sigma",),
 )

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from mppn_jax import fields
 from mppn_jax.core import obs_norm
 from mppn_jax.errors import ConfigError
 from mppn_jax.rl import critic as critic_lib
@@ -174,15 +175,14 @@ def make_learning(problem, static) -> Learning:
 
 
 def _knobs(config, num_params: int) -> PGKnobs:
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    i32 = lambda x: jnp.asarray(x, jnp.int32)  # noqa: E731
+    leaf = lambda name: fields.leaf(config, name)  # noqa: E731 (typed by the field's declaration)
     base = registry.get(config.pg_base)
-    td3 = critic_lib.TD3Knobs(updates=i32(config.pg_critic_updates), critic_lr=f32(config.pg_critic_lr),
-                              actor_lr=f32(config.pg_actor_lr), gamma=f32(config.pg_gamma), tau=f32(config.pg_tau),
-                              policy_noise=f32(config.pg_policy_noise), noise_clip=f32(config.pg_noise_clip),
-                              policy_delay=i32(config.pg_policy_delay))
-    return PGKnobs(base=base.knobs(config, num_params), share=f32(config.pg_share), steps=i32(config.pg_steps),
-                   lr=f32(config.pg_lr), td3=td3)
+    td3 = critic_lib.TD3Knobs(updates=leaf("pg_critic_updates"), critic_lr=leaf("pg_critic_lr"),
+                              actor_lr=leaf("pg_actor_lr"), gamma=leaf("pg_gamma"), tau=leaf("pg_tau"),
+                              policy_noise=leaf("pg_policy_noise"), noise_clip=leaf("pg_noise_clip"),
+                              policy_delay=leaf("pg_policy_delay"))
+    return PGKnobs(base=base.knobs(config, num_params), share=leaf("pg_share"), steps=leaf("pg_steps"),
+                   lr=leaf("pg_lr"), td3=td3)
 
 
 def _check(config) -> None:

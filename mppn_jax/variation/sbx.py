@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mppn_jax import fields
 from mppn_jax.variation.base import Variation, tournament
 
 SBX_PROB_VAR = 0.5  # pymoo SBX: per-variable crossover probability
@@ -128,8 +129,8 @@ def sbx_pm(key: jax.Array, population: jax.Array, knobs: SBXKnobs, bounds: Tuple
 
 def _knobs(config, num_params: int) -> SBXKnobs:
     pm_prob = config.pm_prob if config.pm_prob is not None else min(0.5, 1.0 / num_params)
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return SBXKnobs(f32(config.sbx_eta), f32(config.sbx_prob), f32(config.pm_eta), f32(pm_prob))
+    leaf = lambda name: fields.leaf(config, name)  # noqa: E731
+    return SBXKnobs(leaf("sbx_eta"), leaf("sbx_prob"), leaf("pm_eta"), fields.leaf(config, "pm_prob", pm_prob))
 
 
 VARIATION = Variation(
