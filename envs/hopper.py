@@ -21,7 +21,7 @@ class Hopper(MujocoEnv):
     name = "mp_hopper"
     xml = "hopper.xml"
     frame_skip = 4
-    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/engine/fidelity.py);
     # "fast": the throughput-tuned settings every run before solver presets existed used (docs/envs.md).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 3, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)

@@ -17,7 +17,7 @@ class Humanoid(MujocoEnv):
     name = "mp_humanoid"
     xml = "humanoid.xml"
     frame_skip = 5
-    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/engine/fidelity.py);
     # "fast": the throughput-tuned settings every run before solver presets existed used (docs/envs.md).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 2, "ls_iterations": 4}}
     reset_noise = (1e-2, 1e-2)

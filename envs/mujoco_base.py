@@ -12,7 +12,7 @@ steps (v4), run as a ``lax.scan`` (compiles once, not ``frame_skip`` times).
 Solver settings and model loading live in ``envs.mujoco_model`` (docs/envs.md, docs/fidelity.md
 §3): ``solver_preset`` picks the env's
 ``mjOption`` overrides, ``"faithful"`` (default: measured so that MJX tracks MuJoCo C with the
-same model, ``benchmarks/fidelity.py``), ``"fast"`` (throughput-tuned, fewer solver iterations;
+same model, ``benchmarks/engine/fidelity.py``), ``"fast"`` (throughput-tuned, fewer solver iterations;
 what every run before solver presets existed used) or ``"xml"`` (the XML's own ``<option>``), and
 ``solver_options`` overrides single fields on top. Both backends load the same model. Each field
 is range-checked before the model loads (``solver_option_values``; enums by name or value, only
@@ -45,7 +45,7 @@ from envs.physics import Physics
 # paper's F = 0.5, CR = 0.9 gave mppn its highest MPHV (SBX + PM suits nsga2 but starved mppn).
 LOCOMOTION_DEFAULTS = {"policy": "mlp", "obs_norm": True, "variation": "de", "F": 0.5, "CR": 0.9}
 
-# How every MP-MuJoCo ``low`` / ``high`` is measured (benchmarks/normalisation.py):
+# How every MP-MuJoCo ``low`` / ``high`` is measured (benchmarks/quality/normalisation.py):
 # ``low`` = the worst episode mean (T = 1000, reset key 0) over the zero action and 64 random
 # policies of each class (2x64 MLP and linear, raw observations); ``high`` = the best value any
 # run at or below the paper budget (N = 64, G <= 300, T = 1000: the grid and the variation
@@ -53,11 +53,11 @@ LOCOMOTION_DEFAULTS = {"policy": "mlp", "obs_norm": True, "variation": "de", "F"
 # an objective with a known ideal takes it as its high (a cost: 0; MP-Humanoid's healthy: 5).
 # The committed measurement is benchmarks/results/normalisation.json (a test holds the envs to
 # it), made by
-#   python benchmarks/normalisation.py --low-from benchmarks/results/normalisation_low.json \
+#   python benchmarks/quality/normalisation.py --low-from benchmarks/results/normalisation_low.json \
 #       --cells benchmarks/results/grid_paper benchmarks/results/sweep benchmarks/results/sweep_uncalibrated \
 #       --out benchmarks/results/normalisation.json
 # (without --low-from it measures the lows again). Values and sources: docs/envs.md.
-NORMALISATION = "benchmarks/normalisation.py"
+NORMALISATION = "benchmarks/quality/normalisation.py"
 
 
 class MujocoEnv(Env):

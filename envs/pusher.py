@@ -18,7 +18,7 @@ class Pusher(MujocoEnv):
     name = "mp_pusher"
     xml = "pusher.xml"
     frame_skip = 5
-    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/engine/fidelity.py);
     # "fast": the throughput-tuned settings every run before solver presets existed used (docs/envs.md).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 2, "ls_iterations": 4}}
     physics_fields = ("qpos", "qvel", "xpos")

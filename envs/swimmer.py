@@ -16,7 +16,7 @@ class Swimmer(MujocoEnv):
     name = "mp_swimmer"
     xml = "swimmer.xml"
     frame_skip = 4
-    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/engine/fidelity.py);
     # "fast": the throughput-tuned settings every run before solver presets existed used (docs/envs.md).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 2, "ls_iterations": 4}}
     reset_noise = (0.1, 0.1)

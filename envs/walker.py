@@ -18,7 +18,7 @@ class Walker(MujocoEnv):
     name = "mp_walker"
     xml = "walker2d.xml"
     frame_skip = 4
-    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/fidelity.py);
+    # "faithful" (the default): MJX tracks MuJoCo C (docs/fidelity.md §3, benchmarks/engine/fidelity.py);
     # "fast": the throughput-tuned settings every run before solver presets existed used (docs/envs.md).
     solver_presets = {"faithful": {"ls_iterations": 8}, "fast": {"iterations": 4, "ls_iterations": 4}}
     reset_noise = (5e-3, 5e-3)

@@ -12,6 +12,7 @@ handlers) is left alone: its default is already shared by every process.
 
 from __future__ import annotations
 
+import glob
 import importlib.util
 import os
 
@@ -41,13 +42,14 @@ if importlib.util.find_spec("xdist") is not None:  # a hook pytest refuses witho
 
 @pytest.fixture(scope="session")
 def load_benchmark():
-    """``load_benchmark("experiments")``: the module ``benchmarks/experiments.py`` (the scripts
-    are not a package), loaded once per name."""
+    """``load_benchmark("experiments")``: the module ``benchmarks/<question>/experiments.py`` (the
+    scripts are not a package; each name is in one of the question folders), loaded once per name."""
     loaded = {}
 
     def load(name: str):
         if name not in loaded:
-            spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "benchmarks", f"{name}.py"))
+            (path,) = glob.glob(os.path.join(ROOT, "benchmarks", "*", f"{name}.py"))
+            spec = importlib.util.spec_from_file_location(name, path)
             loaded[name] = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(loaded[name])
         return loaded[name]

@@ -1,4 +1,4 @@
-"""``benchmarks/experiments.py``: the grid resumes (finished cells are skipped) and the report's
+"""``benchmarks/quality/experiments.py``: the grid resumes (finished cells are skipped) and the report's
 tables aggregate the cell files (checked against numpy / scipy on the files' own numbers)."""
 
 from __future__ import annotations
@@ -172,7 +172,7 @@ def test_report_has_the_mp_ftn_gamma_table_with_the_paper_beside(experiments):
 
 
 def test_targets_score_each_cell_against_moocore(experiments, grid, load_benchmark):
-    """benchmarks/targets.py on the smoke grid: each party's HV share of the consensus, against
+    """benchmarks/quality/targets.py on the smoke grid: each party's HV share of the consensus, against
     moocore's HV of the stored front objectives; the decay ratio from the stored history."""
     import moocore
 

@@ -148,7 +148,7 @@ def test_the_declared_kind_is_what_resolve_does(name):
 
 
 def test_a_bad_flag_value_exits_2_with_the_fields_one_line():
-    """From the command line, before any compile (start-up time: benchmarks/startup.py)."""
+    """From the command line, before any compile (start-up time: benchmarks/engine/cli_latency.py)."""
     cmd = [sys.executable, "-m", "mppn_jax", "run", "--env", "dtlz2", "--population-size", "2", "--out", "x"]
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 2 and out.stderr.strip().splitlines()[-1].endswith(

@@ -341,7 +341,7 @@ def test_a_checkpoint_from_before_the_moppo_fields_still_resumes(tmp_path):
 
 
 def test_results_md_table5_is_the_committed_cells(load_benchmark):
-    """docs/results.md §6 shows the committed table5.json (benchmarks/moppo_table5.py --markdown),
+    """docs/results.md §6 shows the committed table5.json (benchmarks/quality/moppo_table5.py --markdown),
     and table5.json's means are the committed cells' (recomputed here with numpy)."""
     import os
 

@@ -7,7 +7,7 @@ under smooth ones (per-actuator sinusoids), is compared with MuJoCo C (float64) 
 *same* model from each episode's initial state with the same actions for 20 control steps
 (``tests/mujoco_oracle.py``). The ``backend="mujoco"`` rollout (MuJoCo C called from XLA) must
 match that oracle to float32 rounding, and MJX within the stated MJX-vs-C tolerances. The reset
-and action keys are used by no other test nor by ``benchmarks/fidelity.py`` (which chose the
+and action keys are used by no other test nor by ``benchmarks/engine/fidelity.py`` (which chose the
 settings), so the check is on fresh episodes.
 
 One exception, measured there (docs/fidelity.md §3): MP-HalfCheetah is chaotic at float32
@@ -34,10 +34,10 @@ AVAILABLE = [n for n in envs.MUJOCO_ENVS if __import__("importlib").util.find_sp
 STEPS = 20
 EPISODES = 3  # per action kind: 3 random + 3 smooth episodes per env
 KINDS = ("random",) * EPISODES + ("smooth",) * EPISODES
-RESET_KEY, ACTION_KEY = 816, 817  # fresh: no other test, nor benchmarks/fidelity.py, uses them
+RESET_KEY, ACTION_KEY = 816, 817  # fresh: no other test, nor benchmarks/engine/fidelity.py, uses them
 # Stated tolerances for 20 control steps (float32 MJX vs float64 C, same solver settings).
 QPOS_ATOL, QVEL_ATOL, TERM_ATOL = 1e-3, 1e-2, 1e-2
-# Envs chaotic at float32 precision (benchmarks/fidelity.py): the control steps over which float32
+# Envs chaotic at float32 precision (benchmarks/engine/fidelity.py): the control steps over which float32
 # MJX is held to the tolerances (5: the largest gap on 26 episodes was 6e-6 / 7e-4 in qpos /
 # qvel; by step 8 one episode had left the qvel tolerance); over all STEPS in float64, within these
 # (MJX in float64 measured 4e-12 / 5e-10 from C after 20 steps).

@@ -1,4 +1,4 @@
-"""``benchmarks/normalisation.py`` (docs/envs.md, "Normalisation"): the rounding rule on
+"""``benchmarks/quality/normalisation.py`` (docs/envs.md, "Normalisation"): the rounding rule on
 hand-computed cases, ``high`` from the cells (best finite value, presets filtered, known
 ideals), and the installed MP-MuJoCo tables equal to the committed measurement."""
 

@@ -2,7 +2,7 @@
 
 Three stages, each resumable per cell (a finished cell's JSON is skipped), all writing into OUT:
 
-    # mppn, nsga2 and cnsga2 at the peers' budget (benchmarks/experiments.py, preset "peers": N = 16,
+    # mppn, nsga2 and cnsga2 at the peers' budget (benchmarks/quality/experiments.py, preset "peers": N = 16,
     # G = 1, T = 1000, obs_norm: 48 000 env steps), OUT/cells/<env>__<algorithm>__s<seed>.json + .npz
     python benchmarks/peers/run.py engines --envs mp_halfcheetah mp_hopper --seeds 0 1 2 --out OUT
     # a morl-baselines peer (the [peers] extra) for the same env steps, its final policies as a
@@ -31,7 +31,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 sys.path.insert(0, ROOT)
 
 import mppn_jax  # noqa: E402,F401  (JAX's CPU devices before any array)
-from benchmarks import experiments  # noqa: E402
+from benchmarks.quality import experiments  # noqa: E402
 from benchmarks.peers import policy_set, score  # noqa: E402
 from mppn_jax.runner.checkpoint import atomic_write_json  # noqa: E402
 from mppn_jax.runner.runfiles import versions  # noqa: E402

@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from benchmarks import experiments
+from benchmarks.quality import experiments
 from benchmarks.peers import score
 from benchmarks.peers.run import ENGINES, HORIZON, cell_base, mppn_epsilon, scored
 from mppn_jax.runner.checkpoint import atomic_write_bytes, atomic_write_json

@@ -16,12 +16,12 @@ waiting for the slowest device to arrive, so it is an upper bound on the communi
 ``2x1`` each process compiles the whole program, both at once, so its compile seconds are
 those of two compiles sharing the machine.
 
-``--part ray`` and ``--part projection``: ``benchmarks/scaling_ray.py`` and
-``benchmarks/scaling_projection.py`` say what they measure.
+``--part ray`` and ``--part projection``: ``benchmarks/scale/scaling_ray.py`` and
+``benchmarks/scale/scaling_projection.py`` say what they measure.
 
-    python benchmarks/scaling.py --part processes --out benchmarks/results/scaling_processes.json
-    python benchmarks/scaling.py --part ray --out benchmarks/results/scaling_ray.json
-    python benchmarks/scaling.py --part projection --out benchmarks/results/scaling_projection.json
+    python benchmarks/scale/scaling.py --part processes --out benchmarks/results/scaling_processes.json
+    python benchmarks/scale/scaling.py --part ray --out benchmarks/results/scaling_ray.json
+    python benchmarks/scale/scaling.py --part projection --out benchmarks/results/scaling_projection.json
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ import sys
 import tempfile
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PARTS = ("processes", "ray", "projection", "all")
 COLLECTIVES = ("all-gather", "all-reduce", "all-to-all", "collective-permute", "reduce-scatter")
 DTYPE_BYTES = {"pred": 1, "s8": 1, "u8": 1, "bf16": 2, "f16": 2, "s16": 2, "u16": 2, "f32": 4, "s32": 4,
@@ -59,7 +59,7 @@ spec = json.loads(sys.argv[1])
 from mppn_jax.runner import distributed
 if spec.get("processes", 1) > 1:
     distributed.initialize(spec["coordinator"], spec["processes"], spec["rank"], initialization_timeout_s=300)
-sys.path.insert(0, "benchmarks")
+sys.path.insert(0, "benchmarks/scale")
 import scaling
 print("RESULT " + json.dumps(getattr(scaling, spec["fn"])(spec)), flush=True)
 """
@@ -258,7 +258,7 @@ def main(argv=None):
     ray.add_argument("--ray-timeout", type=float, default=3600.0, help="seconds per grid run")
     args = ap.parse_args(argv)
     parts = ["processes", "ray", "projection"] if args.part == "all" else [args.part]
-    doc = {"benchmark": "scaling", "part": args.part, "command": "python benchmarks/scaling.py " + " ".join(
+    doc = {"benchmark": "scaling", "part": args.part, "command": "python benchmarks/scale/scaling.py " + " ".join(
         sys.argv[1:] if argv is None else argv)}
     for part in parts:
         if part == "projection":
@@ -268,8 +268,8 @@ def main(argv=None):
                 args.stand_in_horizon = args.horizon if _default_backend() != "cpu" else 20
         try:
             sys.path.insert(0, ROOT)
-            from benchmarks.scaling_projection import projection_part
-            from benchmarks.scaling_ray import ray_part
+            from benchmarks.scale.scaling_projection import projection_part
+            from benchmarks.scale.scaling_ray import ray_part
 
             doc[part] = {"processes": processes_part, "ray": ray_part, "projection": projection_part}[part](args)
         except NotImplementedError as e:

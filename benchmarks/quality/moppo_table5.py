@@ -1,8 +1,8 @@
 """Table 5 (paper App. D.5): ``mppn`` against the MOPPO hybrid ``mppn_moppo`` at equal total env
 steps, on MP-HalfCheetah and MP-Hopper (``mujoco`` backend), paired by seed. Prints JSON.
 
-    python benchmarks/moppo_table5.py --out benchmarks/results/moppo_table5
-    python benchmarks/moppo_table5.py --out /tmp/t5 --envs mp_hopper --seeds 0 1 \\
+    python benchmarks/quality/moppo_table5.py --out benchmarks/results/moppo_table5
+    python benchmarks/quality/moppo_table5.py --out /tmp/t5 --envs mp_hopper --seeds 0 1 \\
         --population-size 8 --generations 3 --horizon 20 \\
         --moppo-json '{"moppo_members": 2, "ppo_envs": 1, "ppo_horizon": 10, "ppo_iterations": 1,
                        "ppo_epochs": 1, "ppo_minibatches": 1}'          # a tiny check of the script
@@ -15,7 +15,7 @@ spends ``N·E·T`` evaluation steps plus P PPO steps per generation (P =
 fewer generations: the largest G' with ``(G' + I)·N·E·T + G'·P ≤ B``. Its total is then at
 most B and short of it by less than one of its generations; both totals are in the output
 (``env_steps``, split into ``de_env_steps`` and ``ppo_env_steps``), with their ratio. Every
-other setting is the same for both (the grid's: ``benchmarks/experiments.py``'s env options,
+other setting is the same for both (the grid's: ``benchmarks/quality/experiments.py``'s env options,
 with the ``solver_preset`` pinned to ``"fast"`` as in the committed grid, each env family's
 defaults, ε_init = 0.5).
 
@@ -44,7 +44,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 from mppn_jax import Config, evolve  # noqa: E402
 from mppn_jax.runner.checkpoint import atomic_write_json, emit_json  # noqa: E402
@@ -56,7 +56,7 @@ PAPER_TABLE5 = {"mp_halfcheetah": {"mphv": 2.458, "mpsp": 0.0003}, "mp_hopper": 
 
 def base_config(env_name: str, seed: int, args) -> Config:
     """The settings both algorithms share (the grid's env options and defaults)."""
-    from benchmarks.experiments import env_config
+    from benchmarks.quality.experiments import env_config
 
     env, options = env_config(env_name, args.backend)
     return Config(env=env, env_options=options, algorithm="mppn", seed=seed, population_size=args.population_size,

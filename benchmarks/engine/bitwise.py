@@ -1,8 +1,8 @@
 """Bitwise digests of a matrix of small runs, to check that a refactor changes no result.
 
-``PYTHONPATH=. python benchmarks/bitwise.py --out before.json`` in a checkout of the old code
+``PYTHONPATH=. python benchmarks/engine/bitwise.py --out before.json`` in a checkout of the old code
 (``PYTHONPATH=.`` makes that checkout's package the one imported), the same with
-``--out after.json`` on the new, then ``python benchmarks/bitwise.py --compare before.json
+``--out after.json`` on the new, then ``python benchmarks/engine/bitwise.py --compare before.json
 after.json`` (exit 1 when a digest differs). Each run goes through the public API,
 ``evolve(Config(...))``: every algorithm on MP-CargoRobot and ZDT1, MP-FTN, hard constraints,
 SBX, Gaussian steps with observation normalisation, DTLZ2, MP-HalfCheetah on MuJoCo C (the

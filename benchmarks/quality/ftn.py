@@ -4,9 +4,9 @@ Reports, per run, the MPHV of ``front`` (the population's MP-non-dominated set, 
 of the consensus and of the archive as fractions of the true-front MPHV (raw units, weights
 1 − ε_init, the convention of the paper's Table 2), MPSP, the final ε, compile and run seconds;
 then mean ± std per (algorithm, depth). Prints JSON. (The paper-budget grid of
-``benchmarks/experiments.py`` covers every algorithm; this is the quick two-algorithm check.)
+``benchmarks/quality/experiments.py`` covers every algorithm; this is the quick two-algorithm check.)
 
-    python benchmarks/ftn.py --population-size 64 --generations 300 --seeds 0 1 2 3 4
+    python benchmarks/quality/ftn.py --population-size 64 --generations 300 --seeds 0 1 2 3 4
 """
 
 from __future__ import annotations

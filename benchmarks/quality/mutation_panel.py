@@ -6,9 +6,9 @@ rule of the method that a test is meant to hold: applied to a copy of the tree, 
 tests named beside it (or ``--all`` the whole suite) must fail. The unmutated copy must pass
 the same selection first, so that a failure means the mutation was caught.
 
-    python benchmarks/mutation_panel.py                 # every mutation, its own test files
-    python benchmarks/mutation_panel.py --only de_forced_gene --all
-    python benchmarks/mutation_panel.py --tree /path/to/other/checkout --out panel.json
+    python benchmarks/quality/mutation_panel.py                 # every mutation, its own test files
+    python benchmarks/quality/mutation_panel.py --only de_forced_gene --all
+    python benchmarks/quality/mutation_panel.py --tree /path/to/other/checkout --out panel.json
 
 Prints one JSON object: per mutation, whether it was caught, the first failing test and the
 seconds the selection ran. Exit status 1 when a mutation survives.
@@ -27,7 +27,7 @@ import tempfile
 import time
 from typing import Dict, List, NamedTuple, Tuple
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 class Mutation(NamedTuple):

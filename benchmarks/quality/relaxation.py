@@ -4,10 +4,10 @@
 HV of the consensus over its HV of the front (the "consensus worth its name" target: ≥ 0.7), the
 final ε, the largest ε over the run and the share of generations any party's ε sat at ε_max.
 
-    python benchmarks/relaxation.py                                    # the demo (MP-CargoRobot, N 64, G 300)
-    python benchmarks/relaxation.py --env mp_ftn --env-option depth=7 --seeds 0 1 2
-    python benchmarks/relaxation.py --env mp_halfcheetah --generations 50 --horizon 1000 --seeds 0 1
-    python benchmarks/relaxation.py --variants ratchet expire:5 expire:20 ceiling expire/initial
+    python benchmarks/quality/relaxation.py                                    # the demo (MP-CargoRobot, N 64, G 300)
+    python benchmarks/quality/relaxation.py --env mp_ftn --env-option depth=7 --seeds 0 1 2
+    python benchmarks/quality/relaxation.py --env mp_halfcheetah --generations 50 --horizon 1000 --seeds 0 1
+    python benchmarks/quality/relaxation.py --variants ratchet expire:5 expire:20 ceiling expire/initial
 
 A variant is ``RULE[:W][/REFERENCE]``: ``expire:5`` is ``relaxation="expire", relax_window=5``;
 ``/initial`` adds ``reference="initial"``. A short budget for choosing the rule, not the
@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 from mppn_jax import Config, evolve  # noqa: E402
 from mppn_jax.cli import DEMO  # noqa: E402

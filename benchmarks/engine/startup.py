@@ -9,9 +9,9 @@ Each is a fresh process; its wall time and the compile phases ``results.json`` r
 step's compile) are recorded, and the ratios are taken against the reference of the same
 repetition (the machine is noisy).
 
-    python benchmarks/startup.py                                  # the demo, 5 generations
-    python benchmarks/startup.py --reps 3 --args --env mp_halfcheetah --generations 3
-    python benchmarks/startup.py --out benchmarks/results/startup.json
+    python benchmarks/engine/startup.py                                  # the demo, 5 generations
+    python benchmarks/engine/startup.py --reps 3 --args --env mp_halfcheetah --generations 3
+    python benchmarks/engine/startup.py --out benchmarks/results/startup.json
 
 Prints one JSON object.
 """
@@ -27,7 +27,7 @@ import sys
 import tempfile
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def one_run(args, out, cache_flags, env):

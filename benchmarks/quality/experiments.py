@@ -10,13 +10,13 @@ Wilcoxon signed-rank tests of ``mppn`` against every other algorithm, paired by 
 figures (MPHV / MPSP over generations with ±std bands, per-party fronts of the final population
 with the negotiated front highlighted, the ε trajectory).
 
-    python benchmarks/experiments.py run --preset smoke --out results/smoke
-    python benchmarks/experiments.py run --preset short --envs mp_halfcheetah mp_swimmer \\
+    python benchmarks/quality/experiments.py run --preset smoke --out results/smoke
+    python benchmarks/quality/experiments.py run --preset short --envs mp_halfcheetah mp_swimmer \\
         --algorithms mppn mpnds --seeds 0 1 2 --backend mujoco --out results/short
-    python benchmarks/experiments.py report --out results/short
-    python benchmarks/experiments.py run --ray HEAD:6379 --cpus-per-cell 2 ...   # on a Ray cluster
+    python benchmarks/quality/experiments.py report --out results/short
+    python benchmarks/quality/experiments.py run --ray HEAD:6379 --cpus-per-cell 2 ...   # on a Ray cluster
 
-``run --ray [ADDRESS]`` runs the same per-cell function as Ray tasks (``benchmarks/ray_grid.py``;
+``run --ray [ADDRESS]`` runs the same per-cell function as Ray tasks (``benchmarks/scale/ray_grid.py``;
 the ``cluster`` extra): identical cells, a failed cell retried once and then reported while the
 others go on (exit status 1), docs/scale.md.
 
@@ -35,17 +35,17 @@ from typing import NamedTuple
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 from mppn_jax import Config, evolve  # noqa: E402
 from mppn_jax.runner.checkpoint import atomic_savez, atomic_write_json  # noqa: E402
 from mppn_jax.runner.runfiles import versions  # noqa: E402
 
-from benchmarks.experiments_cells import (  # noqa: E402,F401  (the grid's names, read here)
+from benchmarks.quality.experiments_cells import (  # noqa: E402,F401  (the grid's names, read here)
     DEFAULT_ENVS, PRESETS, SETTINGS, cell_config, cell_name, env_config,
 )
-from benchmarks.experiments_report import DOC_SECTIONS, cmd_report, figures, fill_doc, into_docs  # noqa: E402,F401
-from benchmarks.experiments_scores import (  # noqa: E402,F401
+from benchmarks.quality.experiments_report import DOC_SECTIONS, cmd_report, figures, fill_doc, into_docs  # noqa: E402,F401
+from benchmarks.quality.experiments_scores import (  # noqa: E402,F401
     _ms, current_table, ftn_gamma_rows, gamma_one_factor, load_cells, rescore, wilcoxon_rows, write_csv,
 )
 
@@ -218,7 +218,7 @@ def cmd_run(args) -> int:
     if args.ray is None:
         run_serial(jobs, args.out)
         return 0
-    from benchmarks import ray_grid
+    from benchmarks.scale import ray_grid
 
     failed = ray_grid.run(jobs, args.out, compute_cell, write_cell, address=args.ray or None,
                           cpus_per_cell=args.cpus_per_cell, is_done=lambda job: os.path.exists(cell_path(args.out, job) + ".json"),
@@ -234,7 +234,7 @@ def main(argv=None):
     run = sub.add_parser("run", help="run (or resume) the grid")
     run.add_argument("--preset", choices=sorted(PRESETS), default="smoke")
     run.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS))
-    # The default grid: every ranking (the MOPPO hybrid runs at its own budget: benchmarks/moppo_table5.py).
+    # The default grid: every ranking (the MOPPO hybrid runs at its own budget: benchmarks/quality/moppo_table5.py).
     run.add_argument("--algorithms", nargs="+", choices=algorithms.names(), default=list(algorithms.rankings()))
     run.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     run.add_argument("--backend", choices=("mjx", "mujoco"), default="mujoco", help="MP-MuJoCo physics")

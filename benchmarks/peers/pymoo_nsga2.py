@@ -14,7 +14,7 @@ its rollout uses raw observations; the project's runs use the settings named by 
 Reported on the final population: the best episode-mean forward speed, and the hypervolume of
 all M normalised objectives (the env's low/high table, reference 0, moocore).
 
-    python benchmarks/pymoo_nsga2.py --env mp_halfcheetah --seeds 0 1 2 --generations 50 \\
+    python benchmarks/peers/pymoo_nsga2.py --env mp_halfcheetah --seeds 0 1 2 --generations 50 \\
         --out benchmarks/results/pymoo_nsga2_halfcheetah.json
 """
 
@@ -28,9 +28,9 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
-from benchmarks.experiments import SETTINGS  # noqa: E402
+from benchmarks.quality.experiments import SETTINGS  # noqa: E402
 
 
 def normalised_hv(f, low, high):

@@ -1,14 +1,14 @@
 """The policy-gradient variation against DE at equal env steps (issue 40; docs/results.md §10):
 resumable cells of ``mppn`` + ``pg`` and ``mppn`` + ``de``, each a JSON file.
 
-Each cell runs in chunks of ``--every`` generations (``benchmarks/cell_loop.py``: the package's
+Each cell runs in chunks of ``--every`` generations (``benchmarks/quality/cell_loop.py``: the package's
 own seam, a checkpoint and a point of the anytime curve after every chunk, so a cell stopped at
 any point resumes to the same bits).
 
-    python benchmarks/pg_variation.py run --envs mp_halfcheetah mp_hopper mp_swimmer mp_walker \\
+    python benchmarks/quality/pg_variation.py run --envs mp_halfcheetah mp_hopper mp_swimmer mp_walker \\
         --methods de pg --seeds 0 1 2 --out benchmarks/results/pg
-    python benchmarks/pg_variation.py table --out benchmarks/results/pg --into-docs docs/results.md
-    python benchmarks/pg_variation.py speed --env mp_halfcheetah --generations 4
+    python benchmarks/quality/pg_variation.py table --out benchmarks/results/pg --into-docs docs/results.md
+    python benchmarks/quality/pg_variation.py speed --env mp_halfcheetah --generations 4
 
 ``speed`` times one generation of each method in the same process (compile apart), as a ratio.
 Cells: ``OUT/cells/<env>__<method>__s<seed>.json`` (the summary, written once, at the end) and
@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 PRESETS = {
     "smoke": {"population_size": 8, "generations": 4, "horizon": 20},
@@ -62,7 +62,7 @@ def run_cell(env: str, method: str, seed: int, preset: str, out: str, runs: str,
     """One cell to the end (resuming from its last chunk), its summary written to ``OUT/cells``."""
     import jax
 
-    from benchmarks.cell_loop import Cell, finished, write_summary
+    from benchmarks.quality.cell_loop import Cell, finished, write_summary
     from mppn_jax.runner.result import build_result
     from mppn_jax.runner.runfiles import versions
 

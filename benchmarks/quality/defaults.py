@@ -13,7 +13,7 @@ variants alternating, ``--reps`` times each; every process runs ``evolve`` on th
 
 Prints JSON (``ratio_plain_to_explicit``: median over reps; the target is >= 0.95)::
 
-    python benchmarks/defaults.py --env mp_halfcheetah --population-size 256 --horizon 1000 --reps 2
+    python benchmarks/quality/defaults.py --env mp_halfcheetah --population-size 256 --horizon 1000 --reps 2
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import statistics
 import subprocess
 import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 CHILD = r"""
 import json, sys, time

@@ -12,9 +12,9 @@ table), the front's best forward speed and the default rule's consensus (``maxim
 τ = N / 2 members, reference the ideal of the re-evaluated set) with each party's share. A method
 whose initial population alone costs more than a budget has no value there (a blank).
 
-    python benchmarks/anytime.py run --envs mp_halfcheetah mp_hopper --methods mppn mppn_pg nsga2 ls_ppo \\
+    python benchmarks/quality/anytime.py run --envs mp_halfcheetah mp_hopper --methods mppn mppn_pg nsga2 ls_ppo \\
         --seeds 0 1 2 --out benchmarks/results/anytime --runs runs/anytime
-    python benchmarks/anytime.py table --out benchmarks/results/anytime   # table.md, table.json, curves.png (anytime_table.py)
+    python benchmarks/quality/anytime.py table --out benchmarks/results/anytime   # table.md, table.json, curves.png (anytime_table.py)
 
 Cells: ``OUT/cells/<env>__<method>__s<seed>.json`` (written once, at the end) and
 ``RUNS/<cell>/`` (checkpoint, curve and scores so far, and each budget's population; git-ignored).
@@ -29,7 +29,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 BUDGETS = (48_000, 200_000, 1_000_000, 3_200_000, 19_328_000)  # the last: N 64, G 300, T 1000 (+ 2 N T)
 BASE = {"population_size": 64, "horizon": 1000}
@@ -103,7 +103,7 @@ def run_cell(env: str, method: str, seed: int, out: str, runs: str) -> dict:
     """One cell to the end (resuming from its last chunk), each budget's population re-scored."""
     import jax
 
-    from benchmarks.cell_loop import Cell, finished, write_summary
+    from benchmarks.quality.cell_loop import Cell, finished, write_summary
     from mppn_jax.runner.runfiles import versions
 
     name = f"{env}__{method}__s{seed}"
@@ -207,7 +207,7 @@ def main(argv=None) -> int:
     t.add_argument("--out", default="benchmarks/results/anytime")
     args = p.parse_args(argv)
     if args.cmd == "table":
-        from benchmarks.anytime_table import table
+        from benchmarks.quality.anytime_table import table
 
         return table(args)
     import mppn_jax  # noqa: F401  (JAX's CPU devices before any array)

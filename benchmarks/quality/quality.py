@@ -1,11 +1,11 @@
 """Quality benchmark: do the evolved MuJoCo policies learn? Prints JSON.
 
-Reads the cells that ``benchmarks/experiments.py run`` wrote (one JSON + one npz of the front's
+Reads the cells that ``benchmarks/quality/experiments.py run`` wrote (one JSON + one npz of the front's
 policies per run), so the paper-budget grid's runs are scored here without running them twice:
 
-    python benchmarks/experiments.py run --preset paper --envs mp_halfcheetah mp_hopper mp_swimmer \\
+    python benchmarks/quality/experiments.py run --preset paper --envs mp_halfcheetah mp_hopper mp_swimmer \\
         --algorithms mppn --seeds 0 1 2 --backend mujoco --out results/paper
-    python benchmarks/quality.py --cells results/paper --reeval 5 --out benchmarks/results/quality_paper.json
+    python benchmarks/quality/quality.py --cells results/paper --reeval 5 --out benchmarks/results/quality_paper.json
 
 Per run: the best episode-mean forward speed on ``front``, each objective's range on ``front``,
 the MPHV and the consensus' MPHV, env steps and wall time. Targets (issue 13): MP-HalfCheetah
@@ -27,7 +27,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 TARGETS = {"mp_halfcheetah": 3.4, "mp_swimmer": 0.33}
 ENVS = ("mp_halfcheetah", "mp_hopper", "mp_swimmer")

@@ -22,7 +22,7 @@ import sys
 import tempfile
 import time
 
-from benchmarks.scaling import ROOT
+from benchmarks.scale.scaling import ROOT
 
 
 EXPERIMENTS = os.path.join(ROOT, "benchmarks", "experiments.py")
@@ -116,7 +116,7 @@ def ray_part(args) -> dict:
         r["speedup_over_serial"] = r["cells_per_hour"] / serial
     return {
         "part": "ray",
-        "command": " ".join(["python", "benchmarks/scaling.py"] + sys.argv[1:]),
+        "command": " ".join(["python", "benchmarks/scale/scaling.py"] + sys.argv[1:]),
         "grid": {"cells": n, "envs": args.ray_envs, "algorithms": args.algorithms, "seeds": args.seeds,
                  "budget": budget, "backend": args.backend},
         "cores": cores,

@@ -26,8 +26,8 @@ differences from float32 rounding amplified by chaos.
 
 The reset keys (``SEEDS``) are used nowhere else, in particular not by the tests.
 
-    python benchmarks/fidelity.py --out benchmarks/results/fidelity.json
-    python benchmarks/fidelity.py --envs mp_walker --settings xml --candidate it8='{"iterations": 8}' \\
+    python benchmarks/engine/fidelity.py --out benchmarks/results/fidelity.json
+    python benchmarks/engine/fidelity.py --envs mp_walker --settings xml --candidate it8='{"iterations": 8}' \\
         --out benchmarks/results/fidelity.json --merge
 """
 
@@ -41,7 +41,7 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

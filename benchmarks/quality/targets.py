@@ -9,8 +9,8 @@
 - speed: the front's best forward speed on MP-HalfCheetah ≥ 3.4 m/s on 2 of 3 seeds with
   ``mppn`` and the settings the README recommends.
 
-    python benchmarks/targets.py                                       # benchmarks/results/grid_paper
-    python benchmarks/targets.py --out results/paper --speed-setting mlp_sbx_raw
+    python benchmarks/quality/targets.py                                       # benchmarks/results/grid_paper
+    python benchmarks/quality/targets.py --out results/paper --speed-setting mlp_sbx_raw
 
 Scores are the report's: every cell re-scored from its stored objectives under the installed
 normalisation tables (``experiments.py`` ``rescore``). Prints one JSON object.
@@ -26,7 +26,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 import experiments  # noqa: E402
 
@@ -67,7 +67,7 @@ def cell_targets(cell) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "grid_paper"),
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results", "grid_paper"),
                     help="the grid folder (its cells/)")
     ap.add_argument("--method", default="mppn", help="the method under test (a report method name)")
     ap.add_argument("--speed-setting", default="mlp_sbx_raw",

@@ -14,7 +14,7 @@ size (N = 64, G = 300): ``evolve``'s run and compile seconds against the emulate
 Every figure separates compile from steady-state time; the emulated loops are checked to give
 ``evolve``'s population bit for bit.
 
-Usage: ``python benchmarks/overhead.py [--generations 2000] [--repeats 5] [--out FILE]``.
+Usage: ``python benchmarks/engine/overhead.py [--generations 2000] [--repeats 5] [--out FILE]``.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ The procedure (issue 13, docs/method.md §1), the same for every env:
   for a bounded reward (MP-Humanoid's ``healthy``: 5, upright on every step), so that the
   scale does not move with how long the best run so far stayed up.
 
-    python benchmarks/normalisation.py --low-from benchmarks/results/normalisation_low.json \
+    python benchmarks/quality/normalisation.py --low-from benchmarks/results/normalisation_low.json \
         --cells benchmarks/results/grid_paper benchmarks/results/sweep benchmarks/results/sweep_uncalibrated \
         --out benchmarks/results/normalisation.json     # the installed table (docs/envs.md)
 
@@ -34,7 +34,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 MUJOCO_ENVS = ("mp_halfcheetah", "mp_hopper", "mp_walker", "mp_swimmer", "mp_pusher", "mp_humanoid")
 

@@ -8,7 +8,7 @@ paper's rule (the stored consensus, at the cell's final ε), ``nash`` and ``maxi
 rule's (``maximin``) consensus: the front members nearest the ideal point, in normalised units
 over every objective, the obvious alternative a user would try.
 
-    python benchmarks/consensus_rules.py --out benchmarks/results/consensus
+    python benchmarks/quality/consensus_rules.py --out benchmarks/results/consensus
 
 Writes ``OUT/rescore.json`` (every cell, every rule's shares and sizes) and ``OUT/table.md``.
 """
@@ -23,7 +23,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 # The cells the issue names: the 35 of revision 3 (``mppn``, fill rank, relaxation expire) and the
 # peers table's (benchmarks/results/peers).

@@ -2,10 +2,10 @@
 front's final MPHV, its best over the run and their ratio (the "no decay" target of issue 28:
 final ≥ 0.97 × best), the consensus' size and MPHV and the final ε, per key and seed.
 
-    python benchmarks/fill_keys.py                                   # the demo (MP-CargoRobot, N 64, G 300)
-    python benchmarks/fill_keys.py --seeds 0 1 2 --fills rank level_sum
-    python benchmarks/fill_keys.py --relaxation ratchet --out benchmarks/results/fill_keys_demo.json
-    python benchmarks/fill_keys.py --config run.json                 # any Config fields (JSON) instead of the demo
+    python benchmarks/quality/fill_keys.py                                   # the demo (MP-CargoRobot, N 64, G 300)
+    python benchmarks/quality/fill_keys.py --seeds 0 1 2 --fills rank level_sum
+    python benchmarks/quality/fill_keys.py --relaxation ratchet --out benchmarks/results/fill_keys_demo.json
+    python benchmarks/quality/fill_keys.py --config run.json                 # any Config fields (JSON) instead of the demo
 
 A short budget for choosing between keys, not the paper-budget grid (``experiments.py``).
 Prints one JSON object.
@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 from mppn_jax import Config, algorithms, evolve  # noqa: E402
 from mppn_jax.cli import DEMO  # noqa: E402

@@ -26,7 +26,7 @@ Prints JSON records (``env, population_size, horizon, backend, env_steps_per_s, 
 reference_env_steps_per_s, limit_env_steps_per_s, ratio_to_reference, ratio_to_limit``).
 
     XLA_FLAGS=--xla_force_host_platform_device_count=2 \
-        python benchmarks/throughput.py --envs mp_halfcheetah --population-sizes 64 256 --horizon 1000
+        python benchmarks/engine/throughput.py --envs mp_halfcheetah --population-sizes 64 256 --horizon 1000
 """
 
 from __future__ import annotations

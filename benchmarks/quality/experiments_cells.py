@@ -1,4 +1,4 @@
-"""The paper-grid's cells (``benchmarks/experiments.py``): the budget presets, the policy and
+"""The paper-grid's cells (``benchmarks/quality/experiments.py``): the budget presets, the policy and
 variation settings, and the ``Config`` and name of a cell (env x algorithm x seed x setting).
 """
 

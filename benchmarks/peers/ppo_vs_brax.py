@@ -19,8 +19,8 @@ same way: the deterministic policy on 5 fresh episodes of T = 1000, the mean for
   64-64 tanh, μ = tanh, state-independent log σ) and critic (64-64 tanh); the observation
   normaliser is a running one over the training steps, frozen within a round, as brax's.
 
-    python benchmarks/ppo_vs_brax.py run --methods ours brax --seeds 0 1 2 --steps 5000000
-    python benchmarks/ppo_vs_brax.py table   # OUT/result.json: per seed, means, ratio = ours / brax
+    python benchmarks/peers/ppo_vs_brax.py run --methods ours brax --seeds 0 1 2 --steps 5000000
+    python benchmarks/peers/ppo_vs_brax.py table   # OUT/result.json: per seed, means, ratio = ours / brax
 
 A cell's JSON (OUT/cells/<method>__s<seed>.json) is written when it finishes; a finished cell is
 skipped, so the command resumes cell by cell.
@@ -34,7 +34,7 @@ import os
 import sys
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, ROOT)
 
 import mppn_jax  # noqa: E402,F401  (JAX's CPU devices before any array)

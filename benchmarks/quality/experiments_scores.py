@@ -1,4 +1,4 @@
-"""The paper-grid report's numbers (``benchmarks/experiments.py report``): the finished cells
+"""The paper-grid report's numbers (``benchmarks/quality/experiments.py report``): the finished cells
 read and re-scored under today's tables, MP-FTN in raw units at γ = 1, mean ± std cells,
 ``cells.csv`` and the Wilcoxon rows of ``mppn`` against every method.
 """
@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from benchmarks.experiments_cells import env_config
+from benchmarks.quality.experiments_cells import env_config
 
 
 def load_cells(out):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from benchmarks.scaling import _children, all_gathers
+from benchmarks.scale.scaling import _children, all_gathers
 
 
 def measure_rollouts(spec):

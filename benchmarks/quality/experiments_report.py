@@ -1,4 +1,4 @@
-"""The paper-grid report (``benchmarks/experiments.py report``): ``OUT/report/report.md`` (Tables
+"""The paper-grid report (``benchmarks/quality/experiments.py report``): ``OUT/report/report.md`` (Tables
 1, 2, 4, 6 and 7 in the paper's style), its figures, and ``--into-docs``, which refreshes a
 page's grid tables and figures.
 """
@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from benchmarks.experiments_scores import (
+from benchmarks.quality.experiments_scores import (
     PAPER_TABLE2_METHODS, _ms, _table, ftn_gamma_rows, load_cells, rescore, wilcoxon_rows, write_csv,
 )
 

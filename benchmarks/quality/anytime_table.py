@@ -1,4 +1,4 @@
-"""The anytime grid's table and figure (``python benchmarks/anytime.py table``): each method's
+"""The anytime grid's table and figure (``python benchmarks/quality/anytime.py table``): each method's
 re-scored values at every matched budget, mean over its seeds (``OUT/table.md``,
 ``OUT/table.json``), and the in-run curves against env steps and wall seconds
 (``OUT/curves.png``).
@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from benchmarks.anytime import BUDGETS, METHODS, PEER_BUDGETS
+from benchmarks.quality.anytime import BUDGETS, METHODS, PEER_BUDGETS
 
 
 def _cells(out):
