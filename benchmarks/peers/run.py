@@ -36,38 +36,8 @@ from benchmarks.peers import policy_set, score  # noqa: E402
 from mppn_jax.runner.checkpoint import atomic_write_json  # noqa: E402
 from mppn_jax.runner.runfiles import versions  # noqa: E402
 
-ENGINES = ("mppn", "nsga2", "cnsga2")
-HORIZON = 1000
-POPULATION = 16
-GENERATIONS = 1
-# Every env step the engine takes: the initial population twice (the observation statistics,
-# then its evaluation: the MP-MuJoCo envs' recommended obs_norm), then one per generation.
-STEPS = (GENERATIONS + 2) * POPULATION * HORIZON  # 48 000
-experiments.PRESETS["peers"] = {"population_size": POPULATION, "generations": GENERATIONS, "horizon": HORIZON}
-DEFAULT_ENVS = ("mp_halfcheetah", "mp_hopper")
-
-
-def cell_base(out: str, env_name: str, method: str, seed: int) -> str:
-    return os.path.join(out, "cells", experiments.cell_name(env_name, method, seed))
-
-
-def problem_of(env_name: str):
-    """``(env, options, partition, low, high, objective names, party names)`` of a grid env name."""
-    import envs
-
-    env, options = experiments.env_config(env_name, "mujoco")
-    e = envs.make(env, **options)
-    return (env, options, tuple(tuple(p) for p in e.partition), np.asarray(e.low, float), np.asarray(e.high, float),
-            list(e.objective_names), list(e.party_names))
-
-
-def mppn_epsilon(out: str, env_name: str, seed: int):
-    """The final ε of the ``mppn`` cell of ``env_name`` and ``seed`` in OUT, or ``None``."""
-    path = cell_base(out, env_name, "mppn", seed) + ".json"
-    if not os.path.exists(path):
-        return None
-    with open(path) as fh:
-        return json.load(fh)["epsilon"]
+from benchmarks.peers.cells import (  # noqa: E402,F401 (the cells' shared names, read here and by anytime.py)
+    DEFAULT_ENVS, ENGINES, GENERATIONS, HORIZON, POPULATION, STEPS, cell_base, mppn_epsilon, problem_of, scored)
 
 
 def cmd_engines(args) -> int:
@@ -88,16 +58,6 @@ def peer_record(env_name, peer, seed, trained, fitness, weights_cfg) -> dict:
         "fitness": np.asarray(fitness, float).tolist(), "valid": np.all(np.isfinite(fitness), axis=1).tolist(),
         "env_steps": trained["env_steps"], "train_s": trained["train_s"], "versions": versions(),
     }
-
-
-def scored(record: dict, epsilon) -> dict:
-    """``record`` with the scores of its ``fitness`` (the policies re-evaluated) at ``epsilon``."""
-    s = score.score(np.asarray(record["fitness"], float), record["partition"], record["low"], record["high"],
-                    epsilon, 0.5)
-    front = np.asarray(record["fitness"], float)[s["front_indices"]]
-    return {**record, **{k: s[k] for k in ("mphv", "mpsp", "hv", "jain", "front_size", "consensus_size",
-                                           "consensus_mphv", "consensus_indices")},
-            "epsilon": None if epsilon is None else list(map(float, epsilon)), "front_objectives": front.tolist()}
 
 
 def cmd_train(args) -> int:

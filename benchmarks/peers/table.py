@@ -13,7 +13,7 @@ import numpy as np
 
 from benchmarks.quality import experiments
 from benchmarks.peers import score
-from benchmarks.peers.run import ENGINES, HORIZON, cell_base, mppn_epsilon, scored
+from benchmarks.peers.cells import ENGINES, HORIZON, cell_base, mppn_epsilon, scored
 from mppn_jax.runner.checkpoint import atomic_write_bytes, atomic_write_json
 from mppn_jax.runner.runfiles import versions
 

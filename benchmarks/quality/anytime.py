@@ -209,7 +209,7 @@ def main(argv=None) -> int:
     if args.cmd == "table":
         from benchmarks.quality.anytime_table import table
 
-        return table(args)
+        return table(args, BUDGETS, list(METHODS) + list(PEER_BUDGETS))
     import mppn_jax  # noqa: F401  (JAX's CPU devices before any array)
 
     if args.cmd == "peer":

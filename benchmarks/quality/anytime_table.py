@@ -11,8 +11,6 @@ import os
 
 import numpy as np
 
-from benchmarks.quality.anytime import BUDGETS, METHODS, PEER_BUDGETS
-
 
 def _cells(out):
     folder = os.path.join(out, "cells")
@@ -21,30 +19,33 @@ def _cells(out):
             yield json.load(fh)
 
 
-def table(args) -> int:
+def table(args, budgets, methods) -> int:
+    """The table and figure of the cells in ``args.out`` at ``budgets`` (env steps), rows in
+    the order of ``methods`` (names; anytime.py's engine methods, then its peers)."""
     from mppn_jax.runner.checkpoint import atomic_write_json
 
     cells = list(_cells(args.out))
     envs_ = sorted({c["env"] for c in cells})
-    methods = [m for m in list(METHODS) + list(PEER_BUDGETS) if any(c["method"] == m for c in cells)]
-    rows, out = [], {"budgets": list(BUDGETS), "cells": len(cells), "rows": []}
+    order = list(methods)  # every method's colour, whichever have cells
+    methods = [m for m in order if any(c["method"] == m for c in cells)]
+    rows, out = [], {"budgets": list(budgets), "cells": len(cells), "rows": []}
     for env in envs_:
         for m in methods:
             mine = [c for c in cells if c["env"] == env and c["method"] == m]
             row = {"env": env, "method": m, "seeds": sorted(c["seed"] for c in mine), "at": {}}
-            for b in BUDGETS:
+            for b in budgets:
                 got = [c["budgets"][str(b)] for c in mine if str(b) in c["budgets"]]
                 if len(got) == len(mine) and got:
                     row["at"][str(b)] = {k: float(np.mean([x[k] for x in got])) for k in ("mphv", "best_speed",
                                                                                        "consensus_share_min")}
             out["rows"].append(row)
             cols = []
-            for b in BUDGETS:
+            for b in budgets:
                 v = row["at"].get(str(b))
                 cols.append("" if v is None else f"{v['mphv']:.3f} / {v['best_speed']:.2f} / {v['consensus_share_min']:.2f}")
             rows.append(f"| {env} | {m} | {len(mine)} | " + " | ".join(cols) + " |")
-    head = ("| env | method | seeds | " + " | ".join(f"{b / 1e6:g} M" for b in BUDGETS) + " |\n|---|---|---|"
-            + "---|" * len(BUDGETS))
+    head = ("| env | method | seeds | " + " | ".join(f"{b / 1e6:g} M" for b in budgets) + " |\n|---|---|---|"
+            + "---|" * len(budgets))
     text = ("MPHV / front's best forward speed (m/s) / worse party's consensus share, mean over seeds, each "
             "population re-evaluated on 5 fresh episodes; blank: the method's run had not reached that budget.\n\n"
             + head + "\n" + "\n".join(rows) + "\n")
@@ -52,17 +53,17 @@ def table(args) -> int:
         fh.write(text)
     atomic_write_json(os.path.join(args.out, "table.json"), out)
     print(text)
-    _plot(cells, envs_, methods, os.path.join(args.out, "curves.png"))
+    _plot(cells, envs_, methods, order, os.path.join(args.out, "curves.png"))
     return 0
 
 
-def _plot(cells, envs_, methods, path):
+def _plot(cells, envs_, methods, order, path):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = dict(zip(list(METHODS) + list(PEER_BUDGETS), ("tab:blue", "tab:orange", "tab:green", "tab:red",
+    colours = dict(zip(order, ("tab:blue", "tab:orange", "tab:green", "tab:red",
                                                           "tab:purple", "tab:brown")))
     fig, axes = plt.subplots(len(envs_), 4, figsize=(16, 3.6 * len(envs_)), squeeze=False)
     for i, env in enumerate(envs_):

@@ -54,6 +54,14 @@ def one(fields: dict, fill: str, seed: int) -> dict:
     return {"fill": fill, "seed": seed, **run_record(r)}
 
 
+def base_fields(config_path) -> dict:
+    """The Config fields a run starts from: the JSON file ``config_path``, else the demo's."""
+    if not config_path:
+        return dict(DEMO)
+    with open(config_path) as fh:
+        return json.load(fh)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--fills", nargs="+", choices=algorithms.FILLS, default=list(algorithms.FILLS))
@@ -62,10 +70,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--relaxation", help="Config.relaxation (default: the config's; docs/results.md §7 ran ratchet)")
     ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args(argv)
-    fields = dict(DEMO)
-    if args.config:
-        with open(args.config) as fh:
-            fields = json.load(fh)
+    fields = base_fields(args.config)
     if args.relaxation:
         fields["relaxation"] = args.relaxation
     cells = [one(fields, fill, seed) for fill in args.fills for seed in args.seeds]

@@ -27,11 +27,10 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 from mppn_jax import Config, evolve  # noqa: E402
-from mppn_jax.cli import DEMO  # noqa: E402
 from mppn_jax.runner.runfiles import versions  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from fill_keys import emit, run_record  # noqa: E402
+from fill_keys import base_fields, emit, run_record  # noqa: E402
 
 DEFAULT_VARIANTS = ("ratchet", "ceiling", "expire:5", "expire:10", "expire:20", "expire:10/initial", "ratchet/initial")
 
@@ -75,10 +74,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--config", help="a JSON file of Config fields (default: the demo's)")
     ap.add_argument("--out", help="also write the JSON here")
     args = ap.parse_args(argv)
-    fields = dict(DEMO)
-    if args.config:
-        with open(args.config) as fh:
-            fields = json.load(fh)
+    fields = base_fields(args.config)
     if args.env:
         fields["env"] = args.env
     if args.env_option:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from benchmarks.scale.scaling import _children, all_gathers
+from benchmarks.scale.scaling_tools import _children, all_gathers
 
 
 def measure_rollouts(spec):
@@ -104,8 +104,8 @@ def projection_part(args):
         raise SystemExit(f"--gpus: {bad} do not divide --population-size {args.population_size}")
     base = {"env": args.env, "population_size": args.population_size, "stand_in_horizon": args.stand_in_horizon,
             "reps": args.reps}
-    measured = _children([{**base, "fn": "measure_rollouts", "members": members}], 1, args.timeout)[0]
-    gathers = _children([{**base, "fn": "measure_gathers"}], 2, args.timeout)[0]
+    measured = _children([{**base, "module": "scaling_projection", "fn": "measure_rollouts", "members": members}], 1, args.timeout)[0]
+    gathers = _children([{**base, "module": "scaling_projection", "fn": "measure_gathers"}], 2, args.timeout)[0]
     doc = {"env": args.env, "backend": "mjx", "population_size": args.population_size, "horizon": args.horizon,
            "measured_on": measured["device"], "measured": {k: v for k, v in measured.items() if k != "versions"},
            "all_gathers": gathers["all_gathers"], "projection": project(measured, gathers, args),

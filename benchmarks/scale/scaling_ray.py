@@ -22,10 +22,10 @@ import sys
 import tempfile
 import time
 
-from benchmarks.scale.scaling import ROOT
+from benchmarks.scale.scaling_tools import ROOT
 
 
-EXPERIMENTS = os.path.join(ROOT, "benchmarks", "experiments.py")
+EXPERIMENTS = os.path.join(ROOT, "benchmarks", "quality", "experiments.py")
 # Fields of a cell that may differ between runners: timings, the machine's record, and XLA's
 # FLOP count of the step as compiled for the run's devices (and, in the config, MuJoCo C's
 # thread count, which a Ray task sets to its CPUs).
