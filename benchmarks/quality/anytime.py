@@ -187,6 +187,7 @@ def run_peer(env: str, peer: str, seed: int, out: str, runs: str, budgets) -> di
 
 
 def main(argv=None) -> int:
+    global BUDGETS  # --smoke shrinks them
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run")
@@ -220,7 +221,6 @@ def main(argv=None) -> int:
                 print(json.dumps({"cell": doc["cell"], **{b: v["mphv"] for b, v in doc["budgets"].items()}}), flush=True)
         return 0
     if args.smoke:
-        global BUDGETS
         BUDGETS = (1_000, 3_000, 10_000)
         BASE.update(population_size=8, horizon=50)
         METHODS["ls_ppo"].update(population_size=4, ppo_iterations=1, ppo_horizon=25, ppo_envs=2, ppo_minibatches=2)
