@@ -32,21 +32,27 @@ def table(args, budgets, methods) -> int:
     for env in envs_:
         for m in methods:
             mine = [c for c in cells if c["env"] == env and c["method"] == m]
+            if not mine:
+                continue
             row = {"env": env, "method": m, "seeds": sorted(c["seed"] for c in mine), "at": {}}
             for b in budgets:
                 got = [c["budgets"][str(b)] for c in mine if str(b) in c["budgets"]]
                 if len(got) == len(mine) and got:
                     row["at"][str(b)] = {k: float(np.mean([x[k] for x in got])) for k in ("mphv", "best_speed",
                                                                                        "consensus_share_min")}
+                    row["at"][str(b)]["mphv_std"] = float(np.std([x["mphv"] for x in got]))
+                    row["at"][str(b)]["per_seed"] = {str(c["seed"]): {k: c["budgets"][str(b)][k] for k in (
+                        "mphv", "best_speed", "consensus_share_min")} for c in mine}
             out["rows"].append(row)
             cols = []
             for b in budgets:
                 v = row["at"].get(str(b))
-                cols.append("" if v is None else f"{v['mphv']:.3f} / {v['best_speed']:.2f} / {v['consensus_share_min']:.2f}")
+                cols.append("" if v is None else f"{v['mphv']:.3f} ± {v['mphv_std']:.3f} / {v['best_speed']:.2f} / "
+                                                 f"{v['consensus_share_min']:.2f}")
             rows.append(f"| {env} | {m} | {len(mine)} | " + " | ".join(cols) + " |")
     head = ("| env | method | seeds | " + " | ".join(f"{b / 1e6:g} M" for b in budgets) + " |\n|---|---|---|"
             + "---|" * len(budgets))
-    text = ("MPHV / front's best forward speed (m/s) / worse party's consensus share, mean over seeds, each "
+    text = ("MPHV ± its std / front's best forward speed (m/s) / worse party's consensus share, mean over seeds, each "
             "population re-evaluated on 5 fresh episodes; blank: the method's run had not reached that budget.\n\n"
             + head + "\n" + "\n".join(rows) + "\n")
     with open(os.path.join(args.out, "table.md"), "w") as fh:
@@ -62,6 +68,7 @@ def _plot(cells, envs_, methods, order, path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker  # noqa: F401
 
     colours = dict(zip(order, ("tab:blue", "tab:orange", "tab:green", "tab:red",
                                                           "tab:purple", "tab:brown")))
@@ -75,8 +82,10 @@ def _plot(cells, envs_, methods, order, path):
                 ax.plot(xs, cv[key][1:], color=colours[c["method"]], alpha=0.8, lw=1,
                         label=c["method"] if c["seed"] == 0 else None)
                 ax.set_xscale("log")
-                ax.set_xlabel("env steps" if j < 2 else "wall seconds")
-                ax.set_ylabel({"mphv": "front MPHV (in run)", "best_speed": "best forward speed (m/s)"}[key])
+                ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # a decade or less: no crowded labels
+                ax.set_xlabel("env steps" if j < 2 else "wall seconds of the cell (beside other jobs)")
+                ax.set_ylabel({"mphv": "front MPHV (in run; peers re-scored)",
+                               "best_speed": "best forward speed (m/s)"}[key])
                 ax.set_title(env)
         axes[i, 0].legend(fontsize=8)
     fig.tight_layout()
