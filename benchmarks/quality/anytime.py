@@ -186,6 +186,30 @@ def run_peer(env: str, peer: str, seed: int, out: str, runs: str, budgets) -> di
     return doc
 
 
+def import_peer(record_path: str, out: str) -> dict:
+    """A §9 peer cell (``benchmarks/peers/run.py``: one policy set trained to 48 k steps and
+    re-evaluated with ``score.evaluation_key(seed)``, ``score.EPISODES``: what ``run_peer`` does
+    at each budget) as this grid's cell, scored like every other: its one budget is 48 k."""
+    from mppn_jax.runner import checkpoint as ckpt
+
+    with open(record_path) as fh:
+        rec = json.load(fh)
+    name = f"{rec['env']}__{rec['algorithm']}__s{rec['seed']}"
+    speed = list(rec["objective_names"]).index("forward_speed")
+    point = {"env_steps": int(rec["env_steps"]), "wall_s": float(rec["train_s"]),
+             **score_set(rec["fitness"], rec["partition"], rec["low"], rec["high"], speed)}
+    at = {str(b): {**point, "generation": None} for b in BUDGETS if b == point["env_steps"]}
+    curve = {"generation": [None, None], "env_steps": [0, point["env_steps"]], "mphv": [None, point["mphv"]],
+             "best_speed": [None, point["best_speed"]], "wall_s": [0.0, point["wall_s"]], "rescored": True,
+             "budgets": at}
+    doc = {"cell": name, "env": rec["env"], "method": rec["algorithm"], "seed": rec["seed"],
+           "config": {"peer": rec["algorithm"], "budgets": [point["env_steps"]], "from": record_path},
+           "curve": curve, "budgets": at, "trained": {"env_steps": rec["env_steps"], "train_s": rec["train_s"]},
+           "versions": rec["versions"]}
+    ckpt.atomic_write_json(os.path.join(out, "cells", name + ".json"), doc)
+    return doc
+
+
 def main(argv=None) -> int:
     global BUDGETS  # --smoke shrinks them
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -204,6 +228,9 @@ def main(argv=None) -> int:
     q.add_argument("--budgets", nargs="+", type=int, default=None, help="default: CAPQL 48 k, 200 k; PGMORL up to 1 M")
     q.add_argument("--out", default="benchmarks/results/anytime")
     q.add_argument("--runs", default="runs/anytime")
+    i = sub.add_parser("import-peers", help="the peers table's 48 k cells (docs/results.md §9) as this grid's")
+    i.add_argument("records", nargs="+", help="benchmarks/results/peers/cells/<env>__<peer>__s<seed>.json files")
+    i.add_argument("--out", default="benchmarks/results/anytime")
     t = sub.add_parser("table")
     t.add_argument("--out", default="benchmarks/results/anytime")
     args = p.parse_args(argv)
@@ -212,6 +239,12 @@ def main(argv=None) -> int:
 
         return table(args, BUDGETS, list(METHODS) + list(PEER_BUDGETS))
     import mppn_jax  # noqa: F401  (JAX's CPU devices before any array)
+
+    if args.cmd == "import-peers":
+        for path in args.records:
+            doc = import_peer(path, args.out)
+            print(json.dumps({"cell": doc["cell"], **{b: v["mphv"] for b, v in doc["budgets"].items()}}), flush=True)
+        return 0
 
     if args.cmd == "peer":
         os.makedirs(os.path.join(args.out, "cells"), exist_ok=True)
