@@ -19,6 +19,10 @@ def _cells(out):
             yield json.load(fh)
 
 
+def _label(steps: int) -> str:
+    return f"{steps / 1e3:g} k" if steps < 1e6 else f"{steps / 1e6:.3g} M"
+
+
 def table(args, budgets, methods) -> int:
     """The table and figure of the cells in ``args.out`` at ``budgets`` (env steps), rows in
     the order of ``methods`` (names; anytime.py's engine methods, then its peers)."""
@@ -37,23 +41,26 @@ def table(args, budgets, methods) -> int:
             row = {"env": env, "method": m, "seeds": sorted(c["seed"] for c in mine), "at": {}}
             for b in budgets:
                 got = [c["budgets"][str(b)] for c in mine if str(b) in c["budgets"]]
-                if len(got) == len(mine) and got:
+                if got:  # the seeds that reached the budget (the table marks fewer than the row's)
                     row["at"][str(b)] = {k: float(np.mean([x[k] for x in got])) for k in ("mphv", "best_speed",
                                                                                        "consensus_share_min")}
                     row["at"][str(b)]["mphv_std"] = float(np.std([x["mphv"] for x in got]))
+                    row["at"][str(b)]["n"] = len(got)
                     row["at"][str(b)]["per_seed"] = {str(c["seed"]): {k: c["budgets"][str(b)][k] for k in (
-                        "mphv", "best_speed", "consensus_share_min")} for c in mine}
+                        "mphv", "best_speed", "consensus_share_min")} for c in mine if str(b) in c["budgets"]}
             out["rows"].append(row)
             cols = []
             for b in budgets:
                 v = row["at"].get(str(b))
+                n = "" if v is None or v["n"] == len(mine) else f" (n={v['n']})"
                 cols.append("" if v is None else f"{v['mphv']:.3f} ± {v['mphv_std']:.3f} / {v['best_speed']:.2f} / "
-                                                 f"{v['consensus_share_min']:.2f}")
+                                                 f"{v['consensus_share_min']:.2f}{n}")
             rows.append(f"| {env} | {m} | {len(mine)} | " + " | ".join(cols) + " |")
-    head = ("| env | method | seeds | " + " | ".join(f"{b / 1e6:g} M" for b in budgets) + " |\n|---|---|---|"
+    head = ("| env | method | seeds | " + " | ".join(_label(b) for b in budgets) + " |\n|---|---|---|"
             + "---|" * len(budgets))
     text = ("MPHV ± its std / front's best forward speed (m/s) / worse party's consensus share, mean over seeds, each "
-            "population re-evaluated on 5 fresh episodes; blank: the method's run had not reached that budget.\n\n"
+            "population re-evaluated on 5 fresh episodes; blank: no seed's run reached that budget (or its initial "
+            "population alone cost more); (n=k): k of the row's seeds reached it.\n\n"
             + head + "\n" + "\n".join(rows) + "\n")
     with open(os.path.join(args.out, "table.md"), "w") as fh:
         fh.write(text)
