@@ -40,8 +40,10 @@ PARTS = (("run_spec", RunSpec), ("policy_spec", PolicySpec), ("variation_spec", 
 # Each flat field name -> the part that holds it, and its declared kind (``mppn_jax.fields``).
 OWNER: Dict[str, str] = {f.name: part for part, cls in PARTS for f in dataclasses.fields(cls)}
 KIND: Dict[str, str] = {name: d.kind for _, cls in PARTS for name, d, _ in fields_lib.declarations(cls)}
-# The flat fields in the order results.json and checkpoints have always listed them.
-FIELDS: Tuple[str, ...] = (
+# The order results.json and checkpoints listed the fields in up to issue 43, kept so that files
+# keep their key order (frozen: a field added since goes after these, in its part's order, with
+# nothing to write here).
+_HISTORIC_ORDER: Tuple[str, ...] = (
     "env", "env_options", "algorithm", "population_size", "generations", "horizon",
     "episodes_per_member", "seed", "hidden_sizes", "activation", "init_scale", "policy", "obs_norm",
     "variation", "F", "CR", "sigma", "sbx_eta", "sbx_prob", "pm_eta", "pm_prob", "param_clip",
@@ -55,6 +57,8 @@ FIELDS: Tuple[str, ...] = (
     "pg_critic_updates", "pg_critic_lr", "pg_actor_lr", "pg_gamma", "pg_tau", "pg_policy_noise", "pg_noise_clip",
     "pg_policy_delay", "consensus_rule", "consensus_size",
 )
+# The flat fields in the order results.json and checkpoints list them.
+FIELDS: Tuple[str, ...] = _HISTORIC_ORDER + tuple(n for n in OWNER if n not in _HISTORIC_ORDER)
 
 
 @dataclasses.dataclass(frozen=True, init=False)
