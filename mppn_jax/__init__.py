@@ -12,6 +12,18 @@ or the count stays as it was.
 
 import sys as _sys
 
+# Where each public name lives (the Python API imports them all at once; ``python -m mppn_jax``
+# imports each when first used, so that ``--version`` and a bad value's error stay fast).
+_API = {
+    "CompileCache": "mppn_jax.runner.prepare", "Run": "mppn_jax.runner.prepare", "prepare": "mppn_jax.runner.prepare",
+    "Config": "mppn_jax.runner.config", "ConfigError": "mppn_jax.runner.config",
+    "build_problem": "mppn_jax.runner.build", "__version__": "mppn_jax._version", "evolve": "mppn_jax.evolve",
+    "Result": "mppn_jax.runner.result", "pick": "mppn_jax.tools.pick", "load_policy": "mppn_jax.tools.policy_file",
+    "Problem": "mppn_jax.core.problems", "dtlz2": "mppn_jax.core.problems",
+    "function_problem": "mppn_jax.core.problems", "zdt1": "mppn_jax.core.problems",
+    "Movie": "mppn_jax.tools.render", "render": "mppn_jax.tools.render",  # mppn_jax.render is the function
+}
+
 if _sys.argv[:1] == ["-m"]:  # ``python -m mppn_jax``, while the package loads (not the Python API)
     from mppn_jax.runner import signals as _signals, supervisor as _supervisor
 
@@ -24,16 +36,26 @@ from mppn_jax.runner import devices as _devices
 
 _devices.configure()  # before anything starts JAX: one CPU device per core (mppn_jax/runner/devices.py)
 
-from mppn_jax.runner.config import Config, ConfigError  # noqa: E402
-from mppn_jax.runner.build import build_problem
-from mppn_jax._version import __version__
-from mppn_jax.evolve import evolve
-from mppn_jax.runner.prepare import CompileCache, Run, prepare
-from mppn_jax.runner.result import Result
-from mppn_jax.tools.pick import pick
-from mppn_jax.tools.policy_file import load_policy
-from mppn_jax.core.problems import Problem, dtlz2, function_problem, zdt1
-from mppn_jax.tools.render import Movie, render  # mppn_jax.render is the function (the module: mppn_jax.tools.render)
+if _sys.argv[:1] == ["-m"]:
+    def __getattr__(name: str):
+        if name not in _API:
+            raise AttributeError(f"module 'mppn_jax' has no attribute {name!r}")
+        import importlib
+
+        value = getattr(importlib.import_module(_API[name]), name)
+        globals()[name] = value  # also over a submodule of the same name (mppn_jax.evolve)
+        return value
+else:
+    from mppn_jax.runner.config import Config, ConfigError  # noqa: E402,F401
+    from mppn_jax.runner.build import build_problem  # noqa: F401
+    from mppn_jax._version import __version__  # noqa: F401
+    from mppn_jax.evolve import evolve  # noqa: F401
+    from mppn_jax.runner.prepare import CompileCache, Run, prepare  # noqa: F401
+    from mppn_jax.runner.result import Result  # noqa: F401
+    from mppn_jax.tools.pick import pick  # noqa: F401
+    from mppn_jax.tools.policy_file import load_policy  # noqa: F401
+    from mppn_jax.core.problems import Problem, dtlz2, function_problem, zdt1  # noqa: F401
+    from mppn_jax.tools.render import Movie, render  # noqa: F401
 
 __all__ = [
     "CompileCache",

@@ -80,6 +80,11 @@ def main(argv=None) -> int:
         from mppn_jax.runner import supervisor
 
         supervisor.maybe_supervise(sys.argv[1:])
+    if (sys.argv[1:] if argv is None else list(argv))[:1] == ["--version"]:  # fast: no parser to build
+        from mppn_jax.cli_args import print_version
+
+        print_version()
+        raise SystemExit(0)  # as argparse's --version action exits
     parser = build_parser()
     args = parser.parse_args(argv)
     from mppn_jax import cli_policies
@@ -102,7 +107,6 @@ def main(argv=None) -> int:
 def _run(args, out: str) -> int:
     from mppn_jax.runner import collective, distributed, supervisor
     from mppn_jax.runner.config import ConfigError
-    from mppn_jax.evolve import evolve
 
     try:
         for flag, value in (("--heartbeat-timeout", args.heartbeat_timeout), ("--init-timeout", args.init_timeout)):
@@ -113,7 +117,13 @@ def _run(args, out: str) -> int:
             # A process that never comes makes the others wait here, silently otherwise.
             print(f"process {args.process_id} of {args.num_processes}: waiting up to {args.init_timeout} s for every "
                   f"process to join at {args.coordinator}", file=sys.stderr, flush=True)
-        # Before the first compile: JAX opens its persistent cache once.
+        # Before anything starts JAX's backends (the config and the problem may make arrays).
+        supervisor.watch_supervisor()  # a supervised process ends with its supervisor
+        distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed,
+                               heartbeat_timeout_s=args.heartbeat_timeout, initialization_timeout_s=args.init_timeout)
+        config = collective.together(config_from_args, args)  # a checkpoint missing on one host fails all
+        # Once the config holds (a bad value's error needs neither) and before the first compile:
+        # JAX opens its persistent cache once; the engine is imported.
         if args.no_compile_cache:
             import jax
 
@@ -122,11 +132,8 @@ def _run(args, out: str) -> int:
             from mppn_jax.runner import persistent_cache
 
             persistent_cache.enable(args.compile_cache)
-        # Before anything starts JAX's backends (the config and the problem may make arrays).
-        supervisor.watch_supervisor()  # a supervised process ends with its supervisor
-        distributed.initialize(args.coordinator, args.num_processes, args.process_id, args.distributed,
-                               heartbeat_timeout_s=args.heartbeat_timeout, initialization_timeout_s=args.init_timeout)
-        config = collective.together(config_from_args, args)  # a checkpoint missing on one host fails all
+        from mppn_jax.evolve import evolve
+
         result = evolve(config, resume=args.resume, out_dir=out, overwrite=args.overwrite)
         code = _report(result, out)
     except ConfigError as e:  # every process has it (collective.together): each prints it

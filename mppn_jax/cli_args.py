@@ -33,15 +33,21 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
 
     def __call__(self, parser, namespace, values, option_string=None):
-        import jax
-        import mujoco
-
-        from mppn_jax._version import __version__
-
-        devices = jax.devices()
-        print(f"mppn-jax {__version__}, jax {jax.__version__}, mujoco {mujoco.__version__}, "
-              f"{len(devices)} {devices[0].platform} device{'s' if len(devices) != 1 else ''}")
+        print_version()
         parser.exit(0)
+
+
+def print_version() -> None:
+    """The ``--version`` line (``cli.main`` prints it before building any parser when it is the
+    first argument: the parsers read every field's declaration)."""
+    import jax
+    import mujoco
+
+    from mppn_jax._version import __version__
+
+    devices = jax.devices()
+    print(f"mppn-jax {__version__}, jax {jax.__version__}, mujoco {mujoco.__version__}, "
+          f"{len(devices)} {devices[0].platform} device{'s' if len(devices) != 1 else ''}")
 
 
 def build_parser() -> argparse.ArgumentParser:
