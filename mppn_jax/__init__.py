@@ -36,42 +36,23 @@ from mppn_jax.runner import devices as _devices
 
 _devices.configure()  # before anything starts JAX: one CPU device per core (mppn_jax/runner/devices.py)
 
+
+def _load(name: str):
+    import importlib
+
+    value = getattr(importlib.import_module(_API[name]), name)
+    globals()[name] = value  # also over a submodule of the same name (mppn_jax.evolve)
+    return value
+
+
 if _sys.argv[:1] == ["-m"]:
     def __getattr__(name: str):
         if name not in _API:
             raise AttributeError(f"module 'mppn_jax' has no attribute {name!r}")
-        import importlib
-
-        value = getattr(importlib.import_module(_API[name]), name)
-        globals()[name] = value  # also over a submodule of the same name (mppn_jax.evolve)
-        return value
+        return _load(name)
 else:
-    from mppn_jax.runner.config import Config, ConfigError  # noqa: E402,F401
-    from mppn_jax.runner.build import build_problem  # noqa: F401
-    from mppn_jax._version import __version__  # noqa: F401
-    from mppn_jax.evolve import evolve  # noqa: F401
-    from mppn_jax.runner.prepare import CompileCache, Run, prepare  # noqa: F401
-    from mppn_jax.runner.result import Result  # noqa: F401
-    from mppn_jax.tools.pick import pick  # noqa: F401
-    from mppn_jax.tools.policy_file import load_policy  # noqa: F401
-    from mppn_jax.core.problems import Problem, dtlz2, function_problem, zdt1  # noqa: F401
-    from mppn_jax.tools.render import Movie, render  # noqa: F401
+    for _name in _API:
+        _load(_name)
+    del _name
 
-__all__ = [
-    "CompileCache",
-    "Config",
-    "ConfigError",
-    "Movie",
-    "Problem",
-    "Result",
-    "Run",
-    "build_problem",
-    "dtlz2",
-    "evolve",
-    "function_problem",
-    "load_policy",
-    "pick",
-    "prepare",
-    "render",
-    "zdt1",
-]
+__all__ = sorted(n for n in _API if n != "__version__")

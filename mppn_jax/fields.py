@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import math
-from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, Iterable, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -190,15 +191,16 @@ def declare(default: Any = _MISSING, allowed: Allowed = None, doc: str = "", kin
     """
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r}; allowed: {' | '.join(KINDS)}")
-    meta = {"mppn": None}
-    field = dataclasses.field(default_factory=factory, metadata=meta) if factory else \
-        dataclasses.field(default=default, metadata=meta)
-    meta["mppn"] = (allowed, doc, kind, flag)  # the name is known once the dataclass is made
-    return field
+    meta = {"mppn": (allowed, doc, kind, flag)}  # the flag's name comes with the field's (declarations)
+    if factory:
+        return dataclasses.field(default_factory=factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
 
 
-def declarations(cls) -> List[Tuple[str, Declared, Any]]:
-    """``(name, declaration, default)`` of every declared field of a part class, in order."""
+@functools.lru_cache(maxsize=None)
+def declarations(cls) -> Tuple[Tuple[str, Declared, Any], ...]:
+    """``(name, declaration, default)`` of every declared field of a part class, in order
+    (read once per class: every part's construction validates through it)."""
     out = []
     for f in dataclasses.fields(cls):
         raw = f.metadata.get("mppn")
@@ -208,14 +210,16 @@ def declarations(cls) -> List[Tuple[str, Declared, Any]]:
         flag = ("--" + f.name.replace("_", "-")) if flag is True else (flag or None)
         default = f.default_factory() if f.default is dataclasses.MISSING else f.default
         out.append((f.name, Declared(allowed, doc, kind, flag), default))
-    return out
+    return tuple(out)
+
+
+@functools.lru_cache(maxsize=None)
+def _by_name(cls) -> Dict[str, Declared]:
+    return {n: d for n, d, _ in declarations(cls)}
 
 
 def declaration(cls, name: str) -> Declared:
-    for n, d, _ in declarations(cls):
-        if n == name:
-            return d
-    raise KeyError(name)
+    return _by_name(cls)[name]
 
 
 def validate(part) -> None:

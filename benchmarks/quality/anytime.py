@@ -172,6 +172,14 @@ def run_peer(env: str, peer: str, seed: int, out: str, runs: str, budgets) -> di
               f"{train_s:.0f} s", flush=True)
 
     trained = morl.train_staged(peer, env_id, options, HORIZON, budgets, seed, partition, snapshot)
+    return peer_cell(out, env, peer, seed, points, trained, {"peer": peer, "budgets": list(budgets)}, versions())
+
+
+def peer_cell(out: str, env: str, peer: str, seed: int, points, trained: dict, config: dict, versions: dict) -> dict:
+    """A peer's cell from its re-scored ``points`` (one per snapshot): the curve, and at each
+    budget the run trained to its last point within it; written to ``OUT/cells``."""
+    from mppn_jax.runner import checkpoint as ckpt
+
     at = {}
     for b in BUDGETS:
         within = [p for p in points if p["env_steps"] <= b]
@@ -180,9 +188,10 @@ def run_peer(env: str, peer: str, seed: int, out: str, runs: str, budgets) -> di
     curve = {"generation": [None] + [None] * len(points), "env_steps": [0] + [p["env_steps"] for p in points],
              "mphv": [None] + [p["mphv"] for p in points], "best_speed": [None] + [p["best_speed"] for p in points],
              "wall_s": [0.0] + [p["wall_s"] for p in points], "rescored": True, "budgets": at}
-    doc = {"cell": name, "env": env, "method": peer, "seed": seed, "config": {"peer": peer, "budgets": list(budgets)},
-           "curve": curve, "budgets": at, "trained": trained, "versions": versions()}
-    ckpt.atomic_write_json(path, doc)
+    name = f"{env}__{peer}__s{seed}"
+    doc = {"cell": name, "env": env, "method": peer, "seed": seed, "config": config, "curve": curve, "budgets": at,
+           "trained": trained, "versions": versions}
+    ckpt.atomic_write_json(os.path.join(out, "cells", name + ".json"), doc)
     return doc
 
 
@@ -190,24 +199,14 @@ def import_peer(record_path: str, out: str) -> dict:
     """A §9 peer cell (``benchmarks/peers/run.py``: one policy set trained to 48 k steps and
     re-evaluated with ``score.evaluation_key(seed)``, ``score.EPISODES``: what ``run_peer`` does
     at each budget) as this grid's cell, scored like every other: its one budget is 48 k."""
-    from mppn_jax.runner import checkpoint as ckpt
-
     with open(record_path) as fh:
         rec = json.load(fh)
-    name = f"{rec['env']}__{rec['algorithm']}__s{rec['seed']}"
     speed = list(rec["objective_names"]).index("forward_speed")
     point = {"env_steps": int(rec["env_steps"]), "wall_s": float(rec["train_s"]),
              **score_set(rec["fitness"], rec["partition"], rec["low"], rec["high"], speed)}
-    at = {str(b): {**point, "generation": None} for b in BUDGETS if b == point["env_steps"]}
-    curve = {"generation": [None, None], "env_steps": [0, point["env_steps"]], "mphv": [None, point["mphv"]],
-             "best_speed": [None, point["best_speed"]], "wall_s": [0.0, point["wall_s"]], "rescored": True,
-             "budgets": at}
-    doc = {"cell": name, "env": rec["env"], "method": rec["algorithm"], "seed": rec["seed"],
-           "config": {"peer": rec["algorithm"], "budgets": [point["env_steps"]], "from": record_path},
-           "curve": curve, "budgets": at, "trained": {"env_steps": rec["env_steps"], "train_s": rec["train_s"]},
-           "versions": rec["versions"]}
-    ckpt.atomic_write_json(os.path.join(out, "cells", name + ".json"), doc)
-    return doc
+    trained = {"env_steps": rec["env_steps"], "train_s": rec["train_s"]}
+    config = {"peer": rec["algorithm"], "budgets": [point["env_steps"]], "from": record_path}
+    return peer_cell(out, rec["env"], rec["algorithm"], rec["seed"], [point], trained, config, rec["versions"])
 
 
 def main(argv=None) -> int:
